@@ -1,0 +1,92 @@
+"""Soft Actor-Critic with a transformation T on the actor's input (paper Algorithm 1).
+
+The critics see the standardized, untransformed state s; the actor sees T(s). One update is one
+fused backward pass: critic, actor (through detached critic weights) and temperature losses are
+summed, and a single Adam steps all parameters (Adam is per-element, so this equals three Adams
+with the same learning rate).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from tirl.agent.networks import Actor, TwinCritic
+from tirl.transforms import Transform
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """Haarnoja et al. (2018) hyperparameters."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    lr: float = 3e-4
+    batch_size: int = 256
+    gamma: float = 0.99
+    tau: float = 0.005
+    init_alpha: float = 1.0
+
+
+class SAC(nn.Module):
+    """Actor, twin critics, target critics and learned temperature for E ensemble members."""
+
+    def __init__(self, obs_dim: int, act_dim: int, transform: Transform, config: SACConfig = SACConfig(),
+                 ensemble: int = 1):
+        super().__init__()
+        self.config, self.ensemble = config, ensemble
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.transform = transform
+        self.actor = Actor(ensemble, obs_dim, act_dim, config.hidden)
+        self.critic = TwinCritic(ensemble, obs_dim, act_dim, config.hidden)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = nn.Parameter(torch.full((ensemble,), float(torch.tensor(config.init_alpha).log())))
+        self.target_entropy = -float(act_dim)
+        params = [*self.actor.parameters(), *self.critic.parameters(), self.log_alpha, *transform.parameters()]
+        self.optimizer = torch.optim.Adam(params, lr=config.lr, fused=True)
+
+    def policy_input(self, s: torch.Tensor) -> torch.Tensor:
+        """T(s): what the actor sees."""
+        return self.transform(s)
+
+    @torch.no_grad()
+    def act(self, s: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        """Actions in [-1, 1] for standardized states s of shape (E, B, D)."""
+        x = self.policy_input(s)
+        return self.actor.deterministic(x) if deterministic else self.actor.sample(x)[0]
+
+    def update(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor,
+               terminated: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One gradient step on a batch of shape (E, B, .); returns detached losses (no sync)."""
+        alpha = self.log_alpha.exp().detach()[:, None]
+        with torch.no_grad():
+            a2, logp2 = self.actor.sample(self.policy_input(s2))
+            q_next = self.critic_target(s2, a2).min(dim=1).values - alpha * logp2
+            y = r + self.config.gamma * (1.0 - terminated) * q_next
+        q = self.critic(s, a)
+        critic_loss = ((q - y[:, None]) ** 2).mean(-1).sum()
+
+        a_pi, logp = self.actor.sample(self.policy_input(s))
+        q_pi = self.critic(s, a_pi, detach=True).min(dim=1).values
+        actor_loss = (alpha * logp - q_pi).mean(-1).sum()
+        alpha_loss = -(self.log_alpha[:, None] * (logp.detach() + self.target_entropy)).mean(-1).sum()
+
+        loss = critic_loss + actor_loss + alpha_loss
+        transform_loss = self.transform.loss(s)
+        if transform_loss is not None:
+            loss = loss + transform_loss
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()),
+                                 self.config.tau)
+        return {
+            "loss/critic": critic_loss.detach() / self.ensemble,
+            "loss/actor": actor_loss.detach() / self.ensemble,
+            "loss/alpha": alpha_loss.detach() / self.ensemble,
+            "alpha": alpha.mean(),
+            "q/mean": q.detach().mean(),
+        }

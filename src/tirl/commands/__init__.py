@@ -1,0 +1,1 @@
+"""One module per `tirl` subcommand; each exposes `register(subparsers)`."""

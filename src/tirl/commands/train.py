@@ -1,0 +1,61 @@
+"""`tirl train`: SAC with an input-transformation defense (paper Algorithm 1)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from tirl.errors import UsageError
+from tirl.presets import PRESETS
+from tirl.transforms import DEFENSES
+from tirl.transforms.bdr import BDR_MODES
+from tirl.transforms.vq import VQ_MODES
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train a SAC agent with an input-transformation defense")
+    p.add_argument("--env", default="InvertedPendulum-v5", help=f"one of {', '.join(PRESETS)}")
+    p.add_argument("--defense", default="none", help=f"one of {', '.join(DEFENSES)}")
+    p.add_argument("--bin-width", type=float, help="BDR bin width bW (default: paper preset)")
+    p.add_argument("--bdr-mode", default="round", choices=BDR_MODES)
+    p.add_argument("--codebook-size", type=int, help="VQ codebook size K (default: paper preset)")
+    p.add_argument("--vq-mode", default="kmeans", choices=VQ_MODES)
+    p.add_argument("--steps", type=int, help="environment steps (default: paper preset)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--warmup", type=int, help="uniform-random steps before updates (default: preset)")
+    p.add_argument("--norm-freeze", default="warmup",
+                   help="when normalizer statistics stop updating: 'warmup' (end of warm-up), a step, or 'never'")
+    p.add_argument("--eval-every", type=int, default=10_000)
+    p.add_argument("--checkpoint-every", type=int, default=10_000)
+    p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    p.add_argument("--out", type=Path, help="run directory (default: runs/<env>-<defense>-s<seed>)")
+    p.add_argument("--resume", type=Path, metavar="DIR", help="continue the run in DIR from its last checkpoint")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_train)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import torch
+
+    from tirl import train as training
+    from tirl.presets import preset
+    from tirl.run import TrainConfig
+
+    torch.set_num_threads(args.threads)
+    if args.resume is not None:
+        trainer = training.resume(args.resume, steps=args.steps, progress=not args.no_progress)
+    else:
+        preset(args.env)
+        if args.defense not in DEFENSES:
+            raise UsageError(f"unknown defense {args.defense!r}; valid: {', '.join(DEFENSES)}")
+        config = TrainConfig(env_id=args.env, defense=args.defense, bin_width=args.bin_width,
+                             codebook_size=args.codebook_size, bdr_mode=args.bdr_mode, vq_mode=args.vq_mode,
+                             steps=args.steps, seed=args.seed, warmup_steps=args.warmup,
+                             norm_freeze=str(args.norm_freeze), eval_every=args.eval_every,
+                             checkpoint_every=args.checkpoint_every)
+        out = args.out or Path("runs") / f"{args.env}-{args.defense}-s{args.seed}"
+        trainer = training.start(config, out, progress=not args.no_progress)
+    summary = trainer.train()
+    print(json.dumps({"run": str(trainer.run.path), **summary}))
+    return 0

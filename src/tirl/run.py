@@ -1,0 +1,179 @@
+"""A run directory: resolved config, checkpoints (crash-safe), TensorBoard logs, evaluation log.
+
+Layout:
+  config.json                     the resolved TrainConfig
+  checkpoints/latest.json         points at the newest complete checkpoint directory
+  checkpoints/step_<N>/           agent.pt (weights-only torch), replay.npz, manifest.json
+  evals.jsonl                     periodic deterministic evaluation returns
+  tb/                             TensorBoard scalars
+A checkpoint directory is complete before latest.json is switched to it, so a kill at any moment
+leaves the previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tirl.agent.sac import SAC, SACConfig
+from tirl.checkpoint import (load_torch, read_json, save_torch, verify_manifest, write_json,
+                             write_manifest, atomic_write)
+from tirl.envs import spaces
+from tirl.errors import UsageError
+from tirl.normalizer import Normalizer
+from tirl.presets import preset
+from tirl.transforms import make_transform
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a training run; saved as config.json."""
+
+    env_id: str
+    defense: str = "none"
+    bin_width: float | None = None
+    codebook_size: int | None = None
+    bdr_mode: str = "round"
+    vq_mode: str = "kmeans"
+    steps: int | None = None
+    seed: int = 0
+    warmup_steps: int | None = None
+    norm_freeze: str = "warmup"
+    eval_every: int = 10_000
+    eval_episodes: int = 10
+    checkpoint_every: int = 10_000
+    replay_size: int = 1_000_000
+    sac: SACConfig = field(default_factory=SACConfig)
+
+    def resolved(self) -> "TrainConfig":
+        """Fill unset values from the environment's paper preset."""
+        p = preset(self.env_id)
+        return dataclasses.replace(
+            self,
+            bin_width=p.bin_width if self.bin_width is None else self.bin_width,
+            codebook_size=p.codebook_size if self.codebook_size is None else self.codebook_size,
+            steps=p.train_steps if self.steps is None else self.steps,
+            warmup_steps=p.warmup_steps if self.warmup_steps is None else self.warmup_steps,
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["sac"]["hidden"] = list(self.sac.hidden)
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> "TrainConfig":
+        d = dict(d)
+        sac = dict(d.pop("sac"))
+        sac["hidden"] = tuple(sac["hidden"])
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise UsageError(f"config has unknown keys {sorted(unknown)}")
+        return cls(sac=SACConfig(**sac), **d)
+
+
+def build_agent(config: TrainConfig) -> tuple[SAC, Normalizer]:
+    """A fresh agent and normalizer for a resolved config."""
+    obs_dim, act_dim = spaces(config.env_id)
+    transform = make_transform(config.defense, obs_dim, bin_width=config.bin_width,
+                               codebook_size=config.codebook_size, bdr_mode=config.bdr_mode,
+                               vq_mode=config.vq_mode)
+    return SAC(obs_dim, act_dim, transform, config.sac), Normalizer(obs_dim)
+
+
+class RunDir:
+    """Reads and writes one run directory."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.ckpt_root = self.path / "checkpoints"
+
+    @property
+    def config_path(self) -> Path:
+        return self.path / "config.json"
+
+    def exists(self) -> bool:
+        return self.config_path.exists()
+
+    def config(self) -> TrainConfig:
+        if not self.exists():
+            raise UsageError(f"{self.path} is not a tirl run directory (no config.json)")
+        return TrainConfig.from_json(read_json(self.config_path))
+
+    def write_config(self, config: TrainConfig) -> None:
+        write_json(self.config_path, config.to_json())
+
+    def latest(self) -> Path | None:
+        pointer = self.ckpt_root / "latest.json"
+        if not pointer.exists():
+            return None
+        return self.ckpt_root / read_json(pointer)["dir"]
+
+    def save_checkpoint(self, step: int, state: dict[str, Any], replay) -> Path:
+        """Write step_<N>/ completely, switch latest.json to it, then drop older checkpoints."""
+        name = f"step_{step:010d}"
+        d = self.ckpt_root / name
+        if d.exists():
+            shutil.rmtree(d)
+        d.mkdir(parents=True)
+        save_torch(d / "agent.pt", state)
+        names = ["agent.pt"]
+        if replay is not None:
+            atomic_write(d / "replay.npz", replay.save)
+            names.append("replay.npz")
+        write_manifest(d, names)
+        write_json(self.ckpt_root / "latest.json", {"dir": name, "step": step})
+        for old in self.ckpt_root.glob("step_*"):
+            if old.name != name:
+                shutil.rmtree(old, ignore_errors=True)
+        return d
+
+    def load_state(self) -> tuple[dict[str, Any], Path]:
+        """The newest checkpoint's state dict (checksums verified) and its directory."""
+        d = self.latest()
+        if d is None:
+            raise UsageError(f"run {self.path} has no checkpoint yet")
+        verify_manifest(d)
+        return load_torch(d / "agent.pt"), d
+
+    def log_eval(self, record: dict[str, Any]) -> None:
+        with open(self.path / "evals.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+
+
+def agent_state(agent: SAC, normalizer: Normalizer) -> dict[str, Any]:
+    return {"model": agent.state_dict(), "optimizer": agent.optimizer.state_dict(),
+            "normalizer": normalizer.state_dict()}
+
+
+def load_agent(run: Path | str) -> tuple[SAC, Normalizer, TrainConfig]:
+    """The trained agent of a run, with its frozen normalizer, ready for evaluation."""
+    rd = RunDir(Path(run))
+    config = rd.config()
+    state, _ = rd.load_state()
+    agent, normalizer = build_agent(config)
+    restore(agent, normalizer, state, config)
+    normalizer.freeze()
+    agent.eval()
+    return agent, normalizer, config
+
+
+def restore(agent: SAC, normalizer: Normalizer, state: dict[str, Any], config: TrainConfig) -> None:
+    """Load weights, checking they belong to this environment and defense."""
+    if "normalizer" not in state:
+        raise UsageError("checkpoint has no normalizer statistics")
+    try:
+        agent.load_state_dict(state["model"])
+        if "optimizer" in state:
+            agent.optimizer.load_state_dict(state["optimizer"])
+    except (RuntimeError, KeyError, ValueError) as e:
+        raise UsageError(f"checkpoint does not match {config.env_id} with defense {config.defense!r} "
+                         f"({str(e).splitlines()[0][:120]})") from None
+    normalizer.load_state_dict(state["normalizer"])
+    if normalizer.dim != agent.obs_dim:
+        raise UsageError(f"normalizer has dim {normalizer.dim}, {config.env_id} needs {agent.obs_dim}")
