@@ -11,11 +11,13 @@ What the attacker may differentiate through is fixed by the threat model of its 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 
 from tirl.agent.networks import Actor, TwinCritic
 from tirl.errors import UsageError
+from tirl.normalizer import Normalizer
 from tirl.transforms import Transform
 
 THREATS = ("gray", "white")
@@ -74,6 +76,17 @@ class Victim:
         return self.critic(s.unsqueeze(0), a.unsqueeze(0))[0]
 
 
+@dataclass
+class AttackContext:
+    """What a learned attack (Robust Sarsa critics, PA-AD director) needs to train and cache itself."""
+
+    env_id: str
+    normalizer: Normalizer  # frozen statistics of the victim run
+    cache_dir: Path | None  # <run>/attackers/: trained once per victim, reused afterwards
+    seed: int = 0
+    budget: float = 1.0  # multiplies the attacker's default training budget (steps)
+
+
 class Attack:
     """Base class: subclasses implement `perturb`; calling the attack checks the budget."""
 
@@ -94,5 +107,9 @@ class Attack:
         check_budget(s, s_adv, self.eps)
         return s_adv
 
+    def prepare(self, victim: Victim, context: AttackContext) -> None:
+        """Train or load what the attack learns about this victim (no-op for optimisation attacks)."""
+
     def reset(self, n_envs: int) -> None:
         """Called at the start of an evaluation with the number of parallel episodes (stateful attacks)."""
+

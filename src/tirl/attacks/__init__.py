@@ -1,0 +1,36 @@
+"""State attacks: the paper's five (Random, Action Diff, Min Q, Robust Sarsa, PA-AD), by CLI name.
+
+Each lives in its own module and is imported only when used (PA-AD pulls in Stable-Baselines3).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from tirl.attacks.base import Attack, AttackContext, BudgetViolation, Victim, check_budget, project
+from tirl.errors import UsageError
+
+PAPER_ATTACKS = {
+    "random": "tirl.attacks.random:RandomAttack",
+    "action-diff": "tirl.attacks.pgd:ActionDiff",
+    "min-q": "tirl.attacks.pgd:MinQ",
+    "robust-sarsa": "tirl.attacks.robust_sarsa:RobustSarsa",
+    "pa-ad": "tirl.attacks.paad:PAAD",
+}
+ATTACKS = dict(PAPER_ATTACKS)
+
+
+def attack_class(name: str) -> type[Attack]:
+    """The Attack subclass registered under a CLI name."""
+    if name not in ATTACKS:
+        raise UsageError(f"unknown attack {name!r}; valid: {', '.join(ATTACKS)}")
+    module, cls = ATTACKS[name].split(":")
+    return getattr(importlib.import_module(module), cls)
+
+
+def make_attack(name: str, eps: float, **options) -> Attack:
+    return attack_class(name)(eps, **options)
+
+
+__all__ = ["ATTACKS", "PAPER_ATTACKS", "Attack", "AttackContext", "BudgetViolation", "Victim", "attack_class",
+           "check_budget", "make_attack", "project"]

@@ -1,0 +1,44 @@
+"""Shared fixtures: small trained InvertedPendulum-v5 agents, trained once per test session.
+
+Set TIRL_TEST_CACHE=DIR to keep them between sessions while developing (CI trains them afresh).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Callable
+
+import pytest
+import torch
+
+from tirl.run import RunDir, TrainConfig
+from tirl.train import start
+
+PENDULUM = "InvertedPendulum-v5"
+LEARNED = 950.0
+
+
+def pendulum_config(defense: str, seed: int = 0) -> TrainConfig:
+    """The fast learning-test setting: stops once a 10-episode evaluation reaches LEARNED."""
+    return TrainConfig(env_id=PENDULUM, defense=defense, steps=30_000, seed=seed, warmup_steps=1_000,
+                       codebook_size=2_000, eval_every=2_500, checkpoint_every=2_500, eval_episodes=10)
+
+
+@pytest.fixture(scope="session")
+def trained_pendulum(tmp_path_factory) -> Callable[[str], Path]:
+    """trained_pendulum(defense) -> run directory of an agent trained until it balances."""
+    root = Path(os.environ.get("TIRL_TEST_CACHE") or tmp_path_factory.mktemp("trained"))
+    done: dict[str, Path] = {}
+
+    def get(defense: str = "none") -> Path:
+        if defense in done:
+            return done[defense]
+        path = root / f"ip-{defense}"
+        if not (RunDir(path).exists() and RunDir(path).latest() is not None):
+            torch.set_num_threads(2)
+            start(pendulum_config(defense), path, progress=False).train(stop_at_return=LEARNED)
+        done[defense] = path
+        return path
+
+    return get
