@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from tirl.commands import train
+from tirl.commands import denoiser, evaluate, train
 from tirl.errors import UsageError
 
-COMMANDS = (train,)
+COMMANDS = (train, evaluate, denoiser)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,227 @@
+"""SAC training throughput on Hopper-v5: tirl vs Stable-Baselines3, VQ overhead, peak RSS.
+
+Every measurement runs in a fresh subprocess (this script re-invoked with --worker) with the same
+torch thread count. The timed window is N = --steps environment steps, each with one gradient update,
+after W = --warmup uniform-random steps; the first update (and, for VQ, the codebook initialisation
+at the end of warm-up) and the final evaluation/checkpoint fall outside the window.
+
+    python bench/train_throughput.py --steps 3000 --warmup 1000 --codebook-sizes 10000 100000 500000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ENV_ID = "Hopper-v5"
+
+
+def set_threads(threads: int) -> None:
+    """Pin torch intra-op threads (the env vars are also set for the subprocess by the parent)."""
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def peak_rss_mib() -> float:
+    """Peak resident set size of this process in MiB (Linux ru_maxrss is in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, out_dir: Path) -> float:
+    """Steps/s of tirl's Trainer over the N steps after the first update (timestamps around update())."""
+    from tirl import train as training
+    from tirl.run import TrainConfig
+
+    total = warmup + steps
+    config = TrainConfig(env_id=ENV_ID, defense=defense, codebook_size=codebook_size, steps=total,
+                         warmup_steps=warmup, eval_every=10 * total, checkpoint_every=10 * total,
+                         eval_episodes=1, replay_size=total)
+    trainer = training.start(config, out_dir, progress=False)
+    marks: dict[int, float] = {}
+    update = trainer.update
+
+    def timed_update() -> dict[str, Any]:
+        """The Trainer's update, stamping the wall clock after the first and the last one."""
+        metrics = update()
+        if trainer.step in (warmup, total):
+            marks[trainer.step] = time.perf_counter()
+        return metrics
+
+    trainer.update = timed_update  # instance attribute: the loop calls self.update()
+    trainer.train()  # the final eval + checkpoint run after the last stamp
+    return steps / (marks[total] - marks[warmup])
+
+
+def run_sb3(warmup: int, steps: int) -> float:
+    """Steps/s of SB3 SAC over N steps after its first update, timed by a callback."""
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from tirl.envs import make_env
+
+    # SB3 updates after env step t for t > learning_starts; on_step(t) runs before that update.
+    first, last = warmup + 2, warmup + steps + 2  # window: updates W+2..W+N+1, env steps W+3..W+N+2
+
+    class Stamps(BaseCallback):
+        """Records perf_counter at the two window edges."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.marks: dict[int, float] = {}
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps in (first, last):
+                self.marks[self.num_timesteps] = time.perf_counter()
+            return True
+
+    stamps = Stamps()
+    model = SAC("MlpPolicy", make_env(ENV_ID, seed=0), learning_starts=warmup, batch_size=256,
+                buffer_size=last, learning_rate=3e-4, gamma=0.99, tau=0.005, ent_coef="auto",
+                train_freq=1, gradient_steps=1, policy_kwargs={"net_arch": [256, 256]},
+                device="cpu", seed=0, verbose=0)
+    model.learn(total_timesteps=last, callback=stamps)
+    return steps / (stamps.marks[last] - stamps.marks[first])
+
+
+def worker(spec: dict[str, Any]) -> dict[str, Any]:
+    """Run one measurement described by spec in this (fresh) process; returns its numbers."""
+    set_threads(spec["threads"])
+    import torch
+
+    with tempfile.TemporaryDirectory(prefix="tirl-bench-") as tmp:
+        if spec["impl"] == "sb3":
+            sps = run_sb3(spec["warmup"], spec["steps"])
+        else:
+            sps = run_tirl(spec["defense"], spec.get("codebook_size"), spec["warmup"], spec["steps"],
+                           Path(tmp) / "run")
+    return {"steps_per_s": sps, "peak_rss_mib": peak_rss_mib(), "torch_threads": torch.get_num_threads()}
+
+
+def spawn(spec: dict[str, Any]) -> dict[str, Any]:
+    """Run worker(spec) in a fresh Python subprocess with the thread count pinned."""
+    env = dict(os.environ)
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        env[var] = str(spec["threads"])
+    with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
+        result_path = f.name
+    try:
+        cmd = [sys.executable, os.path.abspath(__file__), "--worker", json.dumps(spec), "--json", result_path]
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"worker {spec} failed (rc {proc.returncode}):\n{proc.stderr[-3000:]}")
+        return json.loads(Path(result_path).read_text())
+    finally:
+        os.unlink(result_path)
+
+
+def machine_info(threads: int) -> dict[str, Any]:
+    """CPU model, core count, versions and the torch thread count used."""
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor())
+    return {"cpu": cpu, "nproc": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
+            "python": platform.python_version(), "torch": torch.__version__,
+            "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
+            "threads": threads, "loadavg_start": os.getloadavg()}
+
+
+def specs(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """The measurements to run, keyed by a display label."""
+    base = {"threads": args.threads, "warmup": args.warmup, "steps": args.steps}
+    out = {"tirl none": {**base, "impl": "tirl", "defense": "none"},
+           "sb3": {**base, "impl": "sb3"}}
+    for k in args.codebook_sizes:
+        out[f"tirl vq K={k:.0e}"] = {**base, "impl": "tirl", "defense": "vq", "codebook_size": k}
+    return out
+
+
+def measure(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """All runs, repeats interleaved so drift in machine load hits every configuration alike."""
+    todo = specs(args)
+    runs: dict[str, list[dict[str, Any]]] = {label: [] for label in todo}
+    for r in range(args.repeats):
+        for label, spec in todo.items():
+            res = spawn(spec)
+            runs[label].append(res)
+            print(f"  [{r + 1}/{args.repeats}] {label:<16} {res['steps_per_s']:8.1f} steps/s  "
+                  f"{res['peak_rss_mib']:7.0f} MiB", file=sys.stderr, flush=True)
+    return {label: {"spec": todo[label], "runs": rs,
+                    "steps_per_s": statistics.median(x["steps_per_s"] for x in rs),
+                    "peak_rss_mib": max(x["peak_rss_mib"] for x in rs)}
+            for label, rs in runs.items()}
+
+
+def report(info: dict[str, Any], results: dict[str, dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
+    """Print the table and return the summary that --json writes."""
+    print(f"machine: {info['cpu']} | nproc {info['nproc']} (affinity {info['affinity']}) | "
+          f"torch {info['torch']} | SB3 {info['stable_baselines3']} | gymnasium {info['gymnasium']} | "
+          f"threads {info['threads']} | loadavg at start {info['loadavg_start'][0]:.2f}")
+    print(f"{ENV_ID}: warm-up {args.warmup} steps excluded, timed {args.steps} steps "
+          f"(1 update/step, batch 256), median of {args.repeats}")
+    none = results["tirl none"]["steps_per_s"]
+    header = f"{'run':<16} {'steps/s':>9} {'ms/step':>9} {'vs SB3':>8} {'vs none':>8} {'peak RSS MiB':>13}"
+    print(header + "\n" + "-" * len(header))
+    for label, r in results.items():
+        sps = r["steps_per_s"]
+        r["ms_per_step"] = 1000 / sps
+        r["ratio_vs_sb3"] = sps / results["sb3"]["steps_per_s"]
+        r["step_time_ratio_vs_none"] = none / sps  # (vq step time) / (none step time)
+        print(f"{label:<16} {sps:9.1f} {r['ms_per_step']:9.2f} {r['ratio_vs_sb3']:8.2f}x "
+              f"{r['step_time_ratio_vs_none']:7.2f}x {r['peak_rss_mib']:13.0f}")
+    print(f"tirl/SB3 throughput ratio: {results['tirl none']['ratio_vs_sb3']:.2f}")
+    for label, r in results.items():
+        if "vq" in label:
+            print(f"VQ step-time overhead {label[5:]}: {r['step_time_ratio_vs_none']:.2f}x of defense none")
+    info["loadavg_end"] = os.getloadavg()
+    return {"machine": info, "env": ENV_ID, "warmup": args.warmup, "steps": args.steps,
+            "repeats": args.repeats, "results": results,
+            "tirl_over_sb3": results["tirl none"]["ratio_vs_sb3"]}
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """Command-line flags."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=3000, help="timed env steps (each with one update)")
+    p.add_argument("--warmup", type=int, default=1000, help="random warm-up steps (learning_starts), untimed")
+    p.add_argument("--repeats", type=int, default=1, help="fresh-process repeats per configuration (median)")
+    p.add_argument("--threads", type=int, default=2, help="torch intra-op threads in every subprocess")
+    p.add_argument("--codebook-sizes", type=int, nargs="*", default=[10_000, 100_000, 500_000],
+                   help="VQ codebook sizes K to time (give the flag with no values to skip VQ)")
+    p.add_argument("--json", type=Path, help="write the numbers here")
+    p.add_argument("--worker", help=argparse.SUPPRESS)  # internal: one measurement, spec as JSON
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run every measurement in subprocesses, print the table, optionally write JSON."""
+    args = parse_args(argv)
+    if args.worker is not None:
+        result = worker(json.loads(args.worker))
+        args.json.write_text(json.dumps(result))
+        return 0
+    if args.steps < 1 or args.warmup < 1 or args.repeats < 1:
+        raise SystemExit("--steps, --warmup and --repeats must be >= 1")
+    info = machine_info(args.threads)
+    summary = report(info, measure(args), args)
+    if args.json is not None:
+        args.json.write_text(json.dumps(summary, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,227 @@
+"""Robust Sarsa (RS; Zhang et al. 2020): Min Q with a robust Q^pi learned from the victim's own play.
+
+`prepare` follows the SA-DDPG protocol, reduced to a CPU budget:
+1. data: `data_steps` transitions of the fixed deterministic victim tanh(mu(T(s))) plus
+   N(0, action_noise^2) exploration noise (SA-DDPG: OU noise, sigma 0.2), collected once, no attack;
+2. critics: one fresh 256-256 ReLU Q network per (reg, action eps) of `grid`, all trained at once as
+   one ensemble, by SARSA TD learning of the noise-free policy: MSE to
+   r + gamma (1 - terminated) Q_targ(s', pi(s')) (time-limit ends bootstrap), plus the robustness
+   regularizer reg * max_{a~ in B_inf(a, eps_a)} (Q(s, a~) - Q(s, a))^2 with a~ found by PGD on the
+   action. eps_a is 0 for the first third of the updates, ramps linearly over the second and is full
+   in the last (the SA-DDPG schedule); Adam, soft target updates;
+3. selection: each critic attacks `select_episodes` episodes (seeds disjoint from evaluation) and the
+   one with the lowest mean return is kept: the strongest-of-N of the SA-PPO scan.
+Critics depend only on the victim, so they are cached once per victim checkpoint; the selection also
+depends on eps, threat and PGD settings and is cached per those.
+
+Attack: PGD (the usual options steps/step_size/random_start/restarts/keep_best/sign) minimizing
+Q_RS(s, tanh(mu(s~))) with Q at the clean s, mu through T in white-box and bypassing it in gray-box.
+
+Defaults and their measured cost (InvertedPendulum-v5, 2 shared CPU cores): see `SarsaConfig`.
+Deviations from the reference: the action regularizer is found by PGD, not by IBP/CROWN bounds; one
+shared buffer for all critics (the reference re-collects it per critic, from the same distribution);
+batch 256 instead of 64, a 7-critic grid instead of 30.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from tirl.agent.networks import EnsembleMLP
+from tirl.attacks.base import Attack, AttackContext, Victim
+from tirl.attacks.pgd import PGDConfig, pgd_maximize
+from tirl.attacks.rollout import Transitions, cache_file, run_episodes, split_options, victim_digest
+from tirl.checkpoint import load_torch, save_torch
+from tirl.errors import UsageError
+
+# (regularizer weight, action eps): plain Sarsa plus a 3 x 2 grid from the SA-PPO/SA-DDPG scan.
+GRID = ((0.0, 0.0), (0.3, 0.02), (0.3, 0.1), (0.3, 0.3), (10.0, 0.02), (10.0, 0.1), (10.0, 0.3))
+DATA_SEED, SELECT_SEED = 20_000_000, 30_000_000  # episode seeds disjoint from evaluation's 12345 + i
+ROUND = 10  # episodes collected in lockstep per data round
+
+
+@dataclass(frozen=True)
+class SarsaConfig:
+    """RS training hyperparameters; data_steps and updates are multiplied by the context budget."""
+
+    data_steps: int = 30_000
+    updates: int = 6_000
+    batch_size: int = 256
+    lr: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 0.01
+    action_noise: float = 0.2
+    grid: tuple[tuple[float, float], ...] = GRID
+    reg_steps: int = 5
+    hidden: tuple[int, ...] = (256, 256)
+    select_episodes: int = 5
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "grid", tuple((float(r), float(e)) for r, e in self.grid))
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if not self.grid or any(r < 0 or e < 0 for r, e in self.grid):
+            raise UsageError(f"robust-sarsa grid needs (reg >= 0, action eps >= 0) pairs, got {self.grid}")
+
+
+class SarsaCritics(nn.Module):
+    """K independent Q(s, a) networks on concat(s, a), run as one ensemble: (B, D), (B, A) -> (K, B)."""
+
+    def __init__(self, k: int, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        self.k, self.obs_dim, self.act_dim, self.hidden = k, obs_dim, act_dim, hidden
+        self.net = EnsembleMLP(k, obs_dim + act_dim, 1, hidden)
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """Q of every member; s, a are shared (B, .) or per member (K, B, .)."""
+        x = torch.cat([s, a], dim=-1)
+        if x.dim() == 2:
+            x = x.expand(self.k, -1, -1)
+        return self.net(x)[..., 0]
+
+    def member(self, i: int) -> "SarsaCritics":
+        """Critic i alone, as a one-member ensemble (a copy)."""
+        one = SarsaCritics(1, self.obs_dim, self.act_dim, self.hidden)
+        one.load_state_dict({name: w[i:i + 1].clone() for name, w in self.state_dict().items()})
+        return one.requires_grad_(False)
+
+
+def td_loss(critics: SarsaCritics, data: Transitions, a2: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Mean squared one-step SARSA error of each member on data, bootstrapping on itself: (K,)."""
+    with torch.no_grad():
+        y = data.r + gamma * (1.0 - data.terminated) * critics(data.s2, a2)
+        return ((critics(data.s, data.a) - y) ** 2).mean(-1)
+
+
+def action_penalty(critics: SarsaCritics, s: torch.Tensor, a: torch.Tensor, action_eps: torch.Tensor,
+                   steps: int) -> torch.Tensor:
+    """Per member, mean over the batch of max_{a~ in B(a, eps_k)} (Q_k(s, a~) - Q_k(s, a))^2: (K,).
+
+    PGD runs on u in [-1, 1]^A with a~ = clip(a + eps_k u), so one call serves every member's eps.
+    """
+    k, (b, n) = critics.k, a.shape
+    q = critics(s, a)
+    scale = action_eps[:, None, None]
+
+    def perturbed(u: torch.Tensor) -> torch.Tensor:
+        return (a + scale * u.view(k, b, n)).clamp(-1.0, 1.0)
+
+    def gap(u: torch.Tensor) -> torch.Tensor:
+        return ((critics(s.expand(k, -1, -1), perturbed(u)) - q.detach()) ** 2).reshape(-1)
+
+    u = pgd_maximize(gap, torch.zeros(k * b, n), 1.0, PGDConfig(steps=steps))
+    return ((critics(s.expand(k, -1, -1), perturbed(u)) - q) ** 2).mean(-1)
+
+
+def ramp(update: int, total: int) -> float:
+    """The SA-DDPG eps schedule: 0 for the first third, linear over the second, 1 in the last."""
+    return float(np.clip(3.0 * update / max(total, 1) - 1.0, 0.0, 1.0))
+
+
+def train_critics(data: Transitions, a2: torch.Tensor, config: SarsaConfig, updates: int,
+                  generator: torch.Generator) -> SarsaCritics:
+    """Fit one fresh critic per grid point by regularized SARSA on the victim's transitions."""
+    critics = SarsaCritics(len(config.grid), data.s.shape[1], data.a.shape[1], config.hidden)
+    target = copy.deepcopy(critics).requires_grad_(False)
+    optimizer = torch.optim.Adam(critics.parameters(), lr=config.lr)
+    reg, eps_a = (torch.tensor(col) for col in zip(*config.grid))
+    for t in range(updates):
+        i = torch.randint(len(data), (config.batch_size,), generator=generator)
+        with torch.no_grad():
+            y = data.r[i] + config.gamma * (1.0 - data.terminated[i]) * target(data.s2[i], a2[i])
+        td = ((critics(data.s[i], data.a[i]) - y) ** 2).mean(-1)
+        penalty = action_penalty(critics, data.s[i], data.a[i], eps_a * ramp(t, updates), config.reg_steps)
+        optimizer.zero_grad(set_to_none=True)
+        (td + reg * penalty).sum().backward()
+        optimizer.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(list(target.parameters()), list(critics.parameters()), config.tau)
+    return critics.requires_grad_(False)
+
+
+def collect(victim: Victim, context: AttackContext, config: SarsaConfig, steps: int,
+            generator: torch.Generator) -> Transitions:
+    """At least `steps` transitions of the victim's own noisy play, in rounds of lockstep episodes."""
+    parts: list[Transitions] = []
+    while sum(len(p) for p in parts) < steps:
+        seeds = [DATA_SEED + 1000 * context.seed + ROUND * len(parts) + j for j in range(ROUND)]
+        rollout = run_episodes(victim, context.normalizer, context.env_id, seeds, action_noise=config.action_noise,
+                               record=True, generator=generator)
+        parts.append(rollout.transitions)
+    return Transitions.cat(parts)
+
+
+def min_q_states(victim: Victim, critic: SarsaCritics, s: torch.Tensor, eps: float, pgd: PGDConfig) -> torch.Tensor:
+    """PGD in the eps-ball minimizing Q_RS(s, tanh(mu(s~))) (Q at the clean s)."""
+    return pgd_maximize(lambda x: -critic(s, torch.tanh(victim.mean(x)[0]))[0], s, eps, pgd)
+
+
+class RobustSarsa(Attack):
+    """Min Q with the strongest of a grid of robust Sarsa critics of the victim's policy."""
+
+    name = "robust-sarsa"
+
+    def __init__(self, eps: float, **options: Any):
+        super().__init__(eps)
+        self.pgd, self.config = split_options(options, PGDConfig, SarsaConfig)
+        self.critic: SarsaCritics | None = None
+        self.selection: dict[str, Any] = {}
+
+    def prepare(self, victim: Victim, context: AttackContext) -> None:
+        """Train (or load) the critics of this victim, then pick (or load) the strongest for this eps."""
+        critics, key = self._critics(victim, context)
+        path = cache_file(context, "robust-sarsa-choice", {**key, "eps": self.eps, "threat": victim.threat,
+                                                            "pgd": dataclasses.asdict(self.pgd)})
+        if path is not None and path.exists():
+            state = load_torch(path)
+            index, returns = int(state["index"]), state["returns"]
+        else:
+            index, returns = self._select(victim, critics, context)
+            if path is not None:
+                save_torch(path, {"index": torch.tensor(index), "returns": returns})
+        self.critic = critics.member(index)
+        self.selection = {"index": index, "grid": self.config.grid[index], "returns": returns.tolist()}
+
+    def _critics(self, victim: Victim, context: AttackContext) -> tuple[SarsaCritics, dict[str, Any]]:
+        cfg = self.config
+        steps, updates = max(1, round(cfg.data_steps * context.budget)), max(1, round(cfg.updates * context.budget))
+        key = {"victim": victim_digest(victim, context.normalizer), "env": context.env_id, "seed": context.seed,
+               "data_steps": steps, "updates": updates, "config": dataclasses.asdict(cfg)}
+        critics = SarsaCritics(len(cfg.grid), context.normalizer.dim, victim.actor.act_dim, cfg.hidden)
+        path = cache_file(context, "robust-sarsa-critics", key)
+        if path is not None and path.exists():
+            critics.load_state_dict(load_torch(path)["critics"])
+            return critics.requires_grad_(False), key
+        generator = torch.Generator().manual_seed(context.seed)
+        t0 = time.perf_counter()
+        data = collect(victim, context, cfg, steps, generator)
+        with torch.random.fork_rng():
+            torch.manual_seed(context.seed)
+            critics = train_critics(data, victim.act(data.s2), cfg, updates, generator)
+        if path is not None:
+            save_torch(path, {"critics": critics.state_dict(), "train_s": torch.tensor(time.perf_counter() - t0)})
+        return critics, key
+
+    def _select(self, victim: Victim, critics: SarsaCritics, context: AttackContext) -> tuple[int, torch.Tensor]:
+        """Index of the critic whose attack gives the lowest mean return, and every critic's mean return."""
+        seeds = [SELECT_SEED + 1000 * context.seed + j for j in range(self.config.select_episodes)]
+        means = []
+        for i in range(critics.k):
+            critic = critics.member(i)
+            rollout = run_episodes(victim, context.normalizer, context.env_id, seeds,
+                                   perturb=lambda s: min_q_states(victim, critic, s, self.eps, self.pgd))
+            means.append(float(rollout.returns.mean()))
+        returns = torch.tensor(means)
+        return int(returns.argmin()), returns
+
+    def perturb(self, victim: Victim, s: torch.Tensor) -> torch.Tensor:
+        if self.critic is None:
+            raise UsageError("robust-sarsa needs prepare(victim, context) before it can attack")
+        return min_q_states(victim, self.critic, s, self.eps, self.pgd)

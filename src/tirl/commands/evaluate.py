@@ -1,0 +1,80 @@
+"""`tirl evaluate`: returns of trained runs under the paper's attacks, batched and paired, as a table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from tirl.attacks import PAPER_ATTACKS
+from tirl.attacks.base import THREATS
+from tirl.errors import UsageError
+from tirl.train import EVAL_SEED
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="evaluate runs under state attacks (gray/white-box), paired episodes")
+    p.add_argument("runs", nargs="+", type=Path, metavar="RUN", help="run directories (seeds of one or more methods)")
+    p.add_argument("--attacks", default=",".join(PAPER_ATTACKS),
+                   help=f"comma-separated, from {', '.join(PAPER_ATTACKS)} (natural is always included)")
+    p.add_argument("--eps", type=float, help="l_inf budget in std units (default: the environment preset)")
+    p.add_argument("--threat", default="gray", help="gray, white or both (default: gray)")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--defense", help="test-time denoiser instead of the agent's own T: aed, vaed or a PATH")
+    p.add_argument("--seed", type=int, default=EVAL_SEED, help="episode i uses seed + i; also seeds the attacks")
+    p.add_argument("--pgd-steps", type=int, help="PGD iterations (default 10)")
+    p.add_argument("--step-size", type=float, help="PGD step size (default eps/steps; the paper's eta is 0.1)")
+    p.add_argument("--restarts", type=int, help="extra random restarts, best kept per state (default 0)")
+    p.add_argument("--keep-best", action="store_true", help="keep each state's best PGD iterate, not the last")
+    p.add_argument("--pre-squash", action="store_true", help="objective on the pre-squash mean mu, not tanh(mu)")
+    p.add_argument("--no-random-start", action="store_true", help="start PGD at s (the paper) instead of U(s +- eps); Action Diff then has no gradient where T(s~) = T(s)")
+    p.add_argument("--attack-budget", type=float, default=1.0,
+                   help="multiplies the learned attackers' (RS, PA-AD) default training budget")
+    p.add_argument("--max-steps", type=int, help="cap on episode length (default: the environment's)")
+    p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    p.add_argument("--json", action="store_true", help="print the aggregated numbers as JSON instead of tables")
+    p.set_defaults(func=cmd_evaluate)
+
+
+def pgd_options(args: argparse.Namespace) -> dict:
+    """The attack options the user set explicitly (unset ones keep each attack's defaults)."""
+    options = {"steps": args.pgd_steps, "step_size": args.step_size, "restarts": args.restarts}
+    options = {k: v for k, v in options.items() if v is not None}
+    flags = {"keep_best": args.keep_best, "pre_squash": args.pre_squash}
+    options.update({k: True for k, v in flags.items() if v})
+    if args.no_random_start:
+        options["random_start"] = False
+    return options
+
+
+def threats(text: str) -> tuple[str, ...]:
+    if text == "both":
+        return THREATS
+    if text not in THREATS:
+        raise UsageError(f"unknown --threat {text!r}; valid: gray, white, both")
+    return (text,)
+
+
+def attack_names(text: str) -> tuple[str, ...]:
+    """Comma-separated names, deduplicated, in order; 'natural' is implied and dropped."""
+    names = [n.strip() for n in text.split(",") if n.strip() and n.strip() != "natural"]
+    return tuple(dict.fromkeys(names))
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    import torch
+
+    from tirl.evaluate import EvalSettings, aggregate, evaluate, summary_json
+    from tirl.table import summary_tables
+
+    torch.set_num_threads(args.threads)
+    settings = EvalSettings(attacks=attack_names(args.attacks), eps=args.eps, threats=threats(args.threat),
+                            episodes=args.episodes, seed=args.seed, defense=args.defense,
+                            options=pgd_options(args), budget=args.attack_budget, max_steps=args.max_steps)
+    summaries = aggregate(evaluate(args.runs, settings, log=lambda line: print(line, file=sys.stderr)))
+    if args.json:
+        print(json.dumps([summary_json(s) for s in summaries], indent=2))
+    else:
+        print(summary_tables(summaries))
+    return 0

@@ -1,0 +1,255 @@
+"""Training TIRL-AED / TIRL-VAED denoisers from a trained run's replay buffer, and loading them.
+
+Data (no extra environment interaction): the raw observations of the run's newest replay buffer,
+standardized with the run's frozen normalizer. A uniform random subset of `holdout` states is kept
+aside to report held-out reconstruction errors; `max_states` optionally caps the training states
+(uniform subsample without replacement).
+
+Perturbed inputs s~ come from white-box attacks on the agent the denoiser protects (an undefended
+agent, so T_t is the identity): Min Q (paper), Action Diff (official code) or both ("mix": the
+attacks alternate over random chunks of states), at the paper's denoiser eps unless given. A
+`clean_fraction` of the states is left unperturbed (the official code uses 0.5). The attacks do not
+depend on the denoiser, so instead of attacking every minibatch we precompute one perturbed set of
+all training states in chunks of `attack_batch` and refresh it (new random starts, new clean/attack
+assignment) every `refresh_every` epochs: the attack then costs ceil(epochs / refresh_every) passes.
+
+Saved as <run>/denoisers/<kind>.pt (weights-only: config + state dict) and <kind>.json (metrics).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from tirl.agent.replay import ReplayBuffer
+from tirl.attacks import Attack, Victim, make_attack
+from tirl.checkpoint import load_torch, save_torch, write_json
+from tirl.errors import UsageError
+from tirl.normalizer import Normalizer
+from tirl.presets import preset
+from tirl.run import RunDir, load_agent
+from tirl.transforms.denoise import DENOISERS, VAE_BETA, Denoiser, make_denoiser
+
+DEFAULT_EPOCHS = 20
+REFRESH_EVERY = 5
+TRAIN_ATTACKS = {"min-q": ("min-q",), "action-diff": ("action-diff",), "mix": ("min-q", "action-diff")}
+DEFENSE_KIND = {"aed": "ae", "vaed": "vae"}
+FORMAT = "tirl-denoiser/1"
+
+
+@dataclass(frozen=True)
+class DenoiserConfig:
+    """Everything that defines one denoiser training; saved with the weights."""
+
+    kind: str = "ae"
+    eps: float | None = None  # None: the paper's denoiser eps for the run's environment
+    attack: str = "min-q"
+    clean_fraction: float = 0.0
+    epochs: int = DEFAULT_EPOCHS
+    refresh_every: int = REFRESH_EVERY
+    batch_size: int = 512
+    attack_batch: int = 4096
+    max_states: int | None = None
+    holdout: int = 2000
+    beta: float = VAE_BETA
+    lr: float = 3e-4
+    seed: int = 0
+
+    def validate(self) -> None:
+        """Reject bad settings with one clear line before any work is done."""
+        if self.kind not in DENOISERS:
+            raise UsageError(f"unknown denoiser kind {self.kind!r}; valid: {', '.join(DENOISERS)}")
+        if self.attack not in TRAIN_ATTACKS:
+            raise UsageError(f"unknown denoiser training attack {self.attack!r}; valid: {', '.join(TRAIN_ATTACKS)}")
+        if self.eps is not None and not (self.eps >= 0 and math.isfinite(self.eps)):
+            raise UsageError(f"--eps must be a finite number >= 0, got {self.eps}")
+        if not 0.0 <= self.clean_fraction <= 1.0:
+            raise UsageError(f"--clean-fraction must be in [0, 1], got {self.clean_fraction}")
+        if not self.beta >= 0:
+            raise UsageError(f"--beta must be >= 0, got {self.beta}")
+        for flag, value in (("--epochs", self.epochs), ("--refresh-every", self.refresh_every),
+                            ("--batch-size", self.batch_size), ("--attack-batch", self.attack_batch)):
+            if value < 1:
+                raise UsageError(f"{flag} must be >= 1, got {value}")
+        if self.max_states is not None and self.max_states < 1:
+            raise UsageError(f"--max-states must be >= 1, got {self.max_states}")
+        if self.holdout < 0:
+            raise UsageError(f"--holdout must be >= 0, got {self.holdout}")
+
+
+@dataclass
+class TrainedDenoiser:
+    """The result of `train_denoiser`: the module, where it was saved, and its metrics."""
+
+    denoiser: Denoiser
+    path: Path
+    metrics: dict[str, Any]
+
+
+def denoiser_path(run: Path, kind: str) -> Path:
+    """Where a run keeps its denoiser of a kind: <run>/denoisers/<kind>.pt."""
+    return Path(run) / "denoisers" / f"{kind}.pt"
+
+
+def replay_states(run: Path) -> np.ndarray:
+    """The raw observations stored in the run's newest replay buffer."""
+    latest = RunDir(Path(run)).latest()
+    path = None if latest is None else latest / "replay.npz"
+    if path is None or not path.exists():
+        raise UsageError(f"run {run} has no stored replay states (expected checkpoints/<newest>/replay.npz)")
+    states = ReplayBuffer.load(path).states()
+    if len(states) == 0:
+        raise UsageError(f"run {run} has an empty replay buffer")
+    return states
+
+
+def split_states(states: np.ndarray, normalizer: Normalizer, config: DenoiserConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Standardize, then a uniform random split into (training, held-out) states."""
+    s = torch.from_numpy(normalizer(states))
+    order = torch.randperm(len(s), generator=torch.Generator().manual_seed(config.seed))
+    n_hold = min(config.holdout, len(s) // 10)
+    train = order[n_hold:] if config.max_states is None else order[n_hold:n_hold + config.max_states]
+    return s[train], s[order[:n_hold]]
+
+
+def training_attacks(name: str, eps: float, generator: torch.Generator | None = None) -> list[Attack]:
+    """The attacks (default PGD settings) that generate s~ for a --attack choice."""
+    return [make_attack(a, eps, generator=generator) for a in TRAIN_ATTACKS[name]]
+
+
+def perturb(attacks: list[Attack], victim: Victim, s: torch.Tensor, clean_fraction: float, chunk: int,
+            generator: torch.Generator, report: Callable[[int, int], None] | None = None) -> torch.Tensor:
+    """s~ for every row of s: a random clean_fraction stays clean, the rest is attacked in chunks."""
+    out = s.clone()
+    order = torch.randperm(len(s), generator=generator)
+    chunks = order[round(clean_fraction * len(s)):].split(chunk)
+    for i, idx in enumerate(chunks):
+        out[idx] = attacks[i % len(attacks)](victim, s[idx])
+        if report is not None:
+            report(i + 1, len(chunks))
+    return out
+
+
+def fit_epoch(denoiser: Denoiser, optimizer: torch.optim.Optimizer, clean: torch.Tensor, noisy: torch.Tensor,
+              batch_size: int, generator: torch.Generator) -> dict[str, float]:
+    """One shuffled pass over (s~, s) pairs; returns the mean loss parts."""
+    denoiser.train()
+    totals: dict[str, torch.Tensor] = {}
+    order = torch.randperm(len(clean), generator=generator)
+    for idx in order.split(batch_size):
+        loss, parts = denoiser.objective(noisy[idx], clean[idx])
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        for k, v in parts.items():
+            totals[k] = totals.get(k, 0.0) + v * len(idx)
+    denoiser.eval()
+    return {k: float(v) / len(clean) for k, v in totals.items()}
+
+
+@torch.no_grad()
+def reconstruction_errors(denoiser: Denoiser, clean: torch.Tensor, noisy: torch.Tensor) -> dict[str, float]:
+    """Mean l2 errors: perturbation ||s~ - s||, denoised ||D(s~) - s|| and clean ||D(s) - s||."""
+    return {"perturbation_l2": float((noisy - clean).norm(dim=-1).mean()),
+            "denoised_l2": float((denoiser(noisy) - clean).norm(dim=-1).mean()),
+            "clean_l2": float((denoiser(clean) - clean).norm(dim=-1).mean())}
+
+
+def train_denoiser(run: Path, config: DenoiserConfig, out: Path | None = None, progress: bool = True) -> TrainedDenoiser:
+    """Train a denoiser for the run's agent from its replay buffer; save it to out (default: in the run)."""
+    config.validate()
+    run = Path(run)
+    agent, normalizer, train_config = load_agent(run)
+    if train_config.defense != "none":
+        raise UsageError(f"denoisers protect an undefended agent; {run} was trained with defense "
+                         f"{train_config.defense!r}")
+    eps = preset(train_config.env_id).denoiser_eps if config.eps is None else config.eps
+    clean, heldout = split_states(replay_states(run), normalizer, config)
+    agent.requires_grad_(False)
+    victim = Victim(agent.actor, agent.critic, agent.transform, threat="white")
+    t0 = time.perf_counter()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(config.seed)
+        gen = torch.Generator().manual_seed(config.seed)
+        attacks = training_attacks(config.attack, eps, gen)
+        denoiser, final = _fit(config, victim, attacks, clean, gen, progress)
+        held = perturb(attacks, victim, heldout, 0.0, config.attack_batch, gen)
+    metrics = {"env_id": train_config.env_id, "eps": eps, "train_states": len(clean), "heldout_states": len(heldout),
+               "wall_s": time.perf_counter() - t0, "final_train": final,
+               "heldout": reconstruction_errors(denoiser, heldout, held) if len(heldout) else None}
+    meta = {**dataclasses.asdict(config), "eps": eps, "env_id": train_config.env_id, "dim": denoiser.dim,
+            "checkpoint": RunDir(run).latest().name}
+    path = denoiser_path(run, config.kind) if out is None else Path(out)
+    save_denoiser(path, denoiser, meta)
+    write_json(path.with_suffix(".json"), {"config": meta, "metrics": metrics})
+    return TrainedDenoiser(denoiser, path, metrics)
+
+
+def _fit(config: DenoiserConfig, victim: Victim, attacks: list[Attack], clean: torch.Tensor,
+         gen: torch.Generator, progress: bool) -> tuple[Denoiser, dict[str, float]]:
+    """The epoch loop with a perturbed set refreshed every `refresh_every` epochs; also the last epoch's losses."""
+    options = {"beta": config.beta} if config.kind == "vae" else {}
+    denoiser = make_denoiser(config.kind, clean.shape[1], **options)
+    optimizer = torch.optim.Adam(denoiser.parameters(), lr=config.lr)
+    bar = tqdm(range(config.epochs), disable=not progress, unit="epoch", dynamic_ncols=True,
+               desc=f"denoiser {config.kind}")
+
+    def report(i: int, n: int) -> None:
+        bar.set_postfix_str(f"attacking {i}/{n}")
+
+    parts: dict[str, float] = {}
+    for epoch in bar:
+        if epoch % config.refresh_every == 0:
+            noisy = perturb(attacks, victim, clean, config.clean_fraction, config.attack_batch, gen, report)
+        parts = fit_epoch(denoiser, optimizer, clean, noisy, config.batch_size, gen)
+        bar.set_postfix({k: f"{v:.4g}" for k, v in parts.items()})
+    bar.close()
+    return denoiser, parts
+
+
+def save_denoiser(path: Path, denoiser: Denoiser, meta: dict[str, Any]) -> None:
+    """Weights-only, atomic: the config as plain values plus the state dict."""
+    save_torch(path, {"format": FORMAT, "config": meta, "model": denoiser.state_dict()})
+
+
+def resolve(run: Path, name: str) -> Path:
+    """'aed' / 'vaed' -> the run's denoiser of that kind; anything else is a path (absolute or in the run)."""
+    if name in DEFENSE_KIND:
+        return denoiser_path(run, DEFENSE_KIND[name])
+    path = Path(name)
+    return path if path.is_absolute() else Path(run) / path
+
+
+def load_denoiser(run_path: Path, name: str) -> Denoiser:
+    """The test-time T_d of a run ('aed', 'vaed' or a denoiser file), in eval mode, weights frozen."""
+    path = resolve(Path(run_path), name)
+    if not path.exists():
+        hint = f"; train it with `tirl denoiser train {run_path} --kind {DEFENSE_KIND[name]}`" if name in DEFENSE_KIND else ""
+        raise UsageError(f"no denoiser at {path}{hint}")
+    blob = load_torch(path)
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise UsageError(f"{path} is not a tirl denoiser file")
+    meta = blob["config"]
+    options = {"beta": meta["beta"]} if meta["kind"] == "vae" else {}
+    denoiser = make_denoiser(meta["kind"], meta["dim"], **options)
+    try:
+        denoiser.load_state_dict(blob["model"])
+    except (RuntimeError, KeyError) as e:
+        raise UsageError(f"{path} does not hold a valid {meta['kind']} denoiser ({str(e).splitlines()[0][:120]})") from None
+    _check_env(Path(run_path), meta, path)
+    return denoiser.eval().requires_grad_(False)
+
+
+def _check_env(run: Path, meta: dict[str, Any], path: Path) -> None:
+    """A denoiser only makes sense in the standardized state space of its own environment."""
+    rd = RunDir(run)
+    if rd.exists() and rd.config().env_id != meta["env_id"]:
+        raise UsageError(f"denoiser {path} was trained for {meta['env_id']}, run {run} is {rd.config().env_id}")

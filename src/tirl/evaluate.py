@@ -1,0 +1,334 @@
+"""Batched, paired robustness evaluation of trained runs under state attacks (paper Algorithm 2).
+
+Every arm (the clean one and each attack x threat) plays the same fixed list of episode seeds
+(12345 + i, as the official code), so returns are paired across arms. All episodes of an arm run in
+lockstep and finished ones drop out of the batch, so each PGD step is one batched computation over
+the live episodes. One step of the data flow:
+
+    env -> normalizer -> attack -> T -> actor -> env,   actions tanh(mu(T(s~))), deterministic.
+
+Each arm is written to RUN/evals[/<denoiser>]/<attack>-<threat>-eps<E>[-<options>].json; several
+runs of one configuration aggregate to mean +- std (ddof=0, as the paper) of their per-run means.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from tirl.agent.sac import SAC
+from tirl.attacks import PAPER_ATTACKS, Attack, AttackContext, Victim, attack_class, make_attack
+from tirl.attacks.base import THREATS
+from tirl.checkpoint import write_json
+from tirl.envs import make_env
+from tirl.errors import UsageError
+from tirl.normalizer import Normalizer
+from tirl.presets import preset
+from tirl.run import TrainConfig, load_agent
+from tirl.train import EVAL_SEED
+from tirl.transforms import Transform
+
+Log = Callable[[str], None]
+NATURAL = "natural"
+BOOKKEEPING = ("seed", "eval_every", "eval_episodes", "checkpoint_every")  # TrainConfig keys that do not define a method
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """What to evaluate: attacks, budget, threat models, episodes, seed, test-time defense, PGD options."""
+
+    attacks: tuple[str, ...] = tuple(PAPER_ATTACKS)
+    eps: float | None = None  # None: the environment preset's attack eps
+    threats: tuple[str, ...] = ("gray",)
+    episodes: int = 50
+    seed: int = EVAL_SEED
+    defense: str | None = None  # None: the agent's own T; else aed, vaed or a denoiser path
+    options: dict[str, Any] = field(default_factory=dict)  # attack options set explicitly (PGD settings)
+    budget: float = 1.0  # scales the learned attackers' training budget
+    max_steps: int | None = None  # cap on episode length (None: the environment's time limit)
+
+
+@dataclass
+class ArmResult:
+    """One (attack, threat, eps) arm of one run: per-episode returns and per-step diagnostics."""
+
+    attack: str
+    threat: str
+    eps: float
+    seeds: list[int]
+    returns: list[float]
+    lengths: list[int]
+    action_diff: float  # per-step mean ||a_clean - a_adv||_2, a_clean = the action on the unperturbed s
+    unchanged: float  # fraction of steps with T(s~) == T(s) exactly
+    wall_s: float
+    options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.returns))
+
+    def to_json(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self), "mean": self.mean, "std": self.std,
+                "episodes_per_s": len(self.returns) / max(self.wall_s, 1e-9)}
+
+
+@dataclass
+class RunEvaluation:
+    """All arms of one run, with what identifies its method for aggregation."""
+
+    run: str
+    env_id: str
+    method: str
+    group: tuple
+    natural: ArmResult
+    arms: list[ArmResult]
+
+
+@dataclass
+class MethodSummary:
+    """Across the runs of one method: column -> (mean, std) of per-run means; per-run values kept."""
+
+    method: str
+    env_id: str
+    threat: str
+    eps: float
+    runs: list[str]
+    per_run: dict[str, list[float]]
+
+    @property
+    def scores(self) -> dict[str, tuple[float, float]]:
+        return {k: (float(np.mean(v)), float(np.std(v))) for k, v in self.per_run.items()}
+
+
+def episode_seeds(episodes: int, seed: int = EVAL_SEED) -> list[int]:
+    """The paired episode seeds seed + i shared by every arm."""
+    return [seed + i for i in range(episodes)]
+
+
+@torch.no_grad()
+def act_pair(victim: Victim, s: torch.Tensor, s_adv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Clean and attacked actions tanh(mu(T(.))) in one batch, and whether T(s~) == T(s) per row."""
+    x = victim.transform(torch.cat([s, s_adv]))
+    a = victim.actor.deterministic(x.unsqueeze(0))[0]
+    x_clean, x_adv = x.chunk(2)
+    a_clean, a_adv = a.chunk(2)
+    return a_clean, a_adv, (x_clean == x_adv).all(dim=1)
+
+
+def run_arm(victim: Victim, attack: Attack | None, env_id: str, normalizer: Normalizer, seeds: list[int],
+            max_steps: int | None = None) -> ArmResult:
+    """Play one episode per seed in lockstep; the agent acts on T(attack(s)) (clean when attack is None)."""
+    envs = [make_env(env_id) for _ in seeds]
+    obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds)]
+    returns, lengths = np.zeros(len(seeds)), np.zeros(len(seeds), dtype=int)
+    live = list(range(len(seeds)))
+    diff_sum, unchanged, steps = 0.0, 0, 0
+    start = time.perf_counter()
+    while live:
+        s = torch.as_tensor(normalizer(np.stack([obs[i] for i in live])))
+        s_adv = s if attack is None else attack(victim, s)
+        a_clean, a_adv, same = act_pair(victim, s, s_adv)
+        diff_sum += float((a_clean - a_adv).norm(dim=1).sum())
+        unchanged, steps = unchanged + int(same.sum()), steps + len(live)
+        still = []
+        for j, i in enumerate(live):
+            obs[i], r, terminated, truncated, _ = envs[i].step(a_adv[j].numpy())
+            returns[i], lengths[i] = returns[i] + float(r), lengths[i] + 1
+            if not (terminated or truncated or (max_steps is not None and lengths[i] >= max_steps)):
+                still.append(i)
+        live = still
+    for env in envs:
+        env.close()
+    return ArmResult(attack=attack.name if attack is not None else NATURAL,
+                     threat=victim.threat if attack is not None else "none",
+                     eps=attack.eps if attack is not None else 0.0, seeds=list(seeds), returns=returns.tolist(),
+                     lengths=lengths.tolist(), action_diff=diff_sum / max(steps, 1),
+                     unchanged=unchanged / max(steps, 1), wall_s=time.perf_counter() - start)
+
+
+def accepted_options(cls: type) -> set[str]:
+    """Keyword options an Attack class accepts, following **kwargs up its base classes."""
+    names: set[str] = set()
+    for klass in cls.__mro__:
+        if "__init__" not in klass.__dict__:
+            continue
+        params = inspect.signature(klass.__dict__["__init__"]).parameters.values()
+        names |= {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            break
+    return names - {"self", "eps"}
+
+
+def lookup(name: str) -> type[Attack]:
+    """The attack class registered under name; a module not written (yet) is a usage error."""
+    try:
+        return attack_class(name)
+    except ModuleNotFoundError as e:
+        if e.name is None or not e.name.startswith("tirl."):
+            raise
+        raise UsageError(f"attack {name!r} is not available in this installation (no module {e.name})") from None
+
+
+def attack_options(name: str, options: dict[str, Any], seed: int) -> dict[str, Any]:
+    """The options (and the evaluation seed) that the attack registered under name understands."""
+    wanted = {**options, "seed": seed}
+    accepted = accepted_options(lookup(name))
+    return {k: v for k, v in wanted.items() if k in accepted}
+
+
+def options_tag(options: dict[str, Any]) -> str:
+    """A file-name suffix for explicitly set options, e.g. 'restarts2-keep_best'."""
+    parts = []
+    for key, value in sorted(options.items()):
+        if isinstance(value, bool):
+            parts.append(key if value else f"no_{key}")
+        else:
+            parts.append(f"{key}{value:g}" if isinstance(value, float) else f"{key}{value}")
+    return "-".join(parts)
+
+
+def eval_path(run: Path, attack: str, threat: str, eps: float, defense: str | None,
+              options: dict[str, Any]) -> Path:
+    """RUN/evals[/<denoiser>]/<attack>-<threat>-eps<E>[-<options>].json (natural.json for the clean arm)."""
+    root = Path(run) / "evals" / (Path(defense).name if defense else "")
+    if attack == NATURAL:
+        return root / "natural.json"
+    tag = options_tag(options)
+    return root / (f"{attack}-{threat}-eps{eps:g}" + (f"-{tag}" if tag else "") + ".json")
+
+
+def test_transform(run: Path, agent: SAC, defense: str | None) -> Transform:
+    """The transformation applied at test time: the agent's own T, or a denoiser trained for the run."""
+    if defense is None:
+        return agent.transform
+    try:
+        from tirl.denoiser import load_denoiser
+    except ModuleNotFoundError as e:
+        if e.name != "tirl.denoiser":
+            raise
+        raise UsageError(f"--defense {defense}: denoisers are not available (no tirl.denoiser module)") from None
+    return load_denoiser(Path(run), defense).eval()
+
+
+def method_name(config: TrainConfig, defense: str | None) -> str:
+    """The paper's row label: SAC, SAC-TIRL-BDR, SAC-TIRL-VQ, SAC-TIRL-AED, ..."""
+    parts = [] if config.defense == "none" else [config.defense.upper()]
+    if defense is not None:
+        parts.append(defense.upper() if defense in ("aed", "vaed") else Path(defense).name)
+    return "SAC" if not parts else "SAC-TIRL-" + "+".join(parts)
+
+
+def group_key(config: TrainConfig, defense: str | None) -> tuple:
+    """What makes runs the same method: the config without its seed and bookkeeping, plus the test defense."""
+    d = config.to_json()
+    d["sac"] = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in d["sac"].items()))
+    return tuple(sorted((k, v) for k, v in d.items() if k not in BOOKKEEPING)) + (("test_defense", defense),)
+
+
+def validate(settings: EvalSettings) -> None:
+    """Reject bad settings with one clear line before any agent is loaded or episode played."""
+    if settings.episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {settings.episodes}")
+    if settings.eps is not None and not settings.eps >= 0:
+        raise UsageError(f"--eps must be >= 0, got {settings.eps}")
+    if not settings.budget > 0:
+        raise UsageError(f"--attack-budget must be > 0, got {settings.budget}")
+    if settings.max_steps is not None and settings.max_steps < 1:
+        raise UsageError(f"--max-steps must be >= 1, got {settings.max_steps}")
+    if not settings.threats:
+        raise UsageError("no threat model given")
+    for threat in settings.threats:
+        if threat not in THREATS:
+            raise UsageError(f"unknown threat model {threat!r}; valid: gray, white, both")
+    for name in settings.attacks:
+        make_attack(name, 0.0, **attack_options(name, settings.options, settings.seed))
+
+
+def evaluate_run(run: Path, settings: EvalSettings, loaded: tuple[SAC, Normalizer, TrainConfig] | None = None,
+                 log: Log | None = None) -> RunEvaluation:
+    """The clean arm and every attack x threat arm of one run, each written to its JSON file."""
+    run = Path(run)
+    agent, normalizer, config = loaded if loaded is not None else load_agent(run)
+    transform = test_transform(run, agent, settings.defense)
+    eps = settings.eps if settings.eps is not None else preset(config.env_id).attack_eps
+    seeds = episode_seeds(settings.episodes, settings.seed)
+    clean = Victim(agent.actor, agent.critic, transform, threat="gray")
+    natural = run_arm(clean, None, config.env_id, normalizer, seeds, settings.max_steps)
+    save_arm(run, natural, settings, log)
+    arms = []
+    for name in settings.attacks:
+        for threat in settings.threats:
+            torch.manual_seed(settings.seed)
+            victim = Victim(agent.actor, agent.critic, transform, threat=threat)
+            options = attack_options(name, settings.options, settings.seed)
+            attack = make_attack(name, eps, **options)
+            attack.prepare(victim, AttackContext(config.env_id, normalizer, cache_dir=run / "attackers",
+                                                 seed=settings.seed, budget=settings.budget))
+            attack.reset(len(seeds))
+            arm = run_arm(victim, attack, config.env_id, normalizer, seeds, settings.max_steps)
+            arm.attack, arm.options = name, {k: v for k, v in options.items() if k != "seed"}
+            save_arm(run, arm, settings, log)
+            arms.append(arm)
+    return RunEvaluation(str(run), config.env_id, method_name(config, settings.defense),
+                         group_key(config, settings.defense), natural, arms)
+
+
+def save_arm(run: Path, arm: ArmResult, settings: EvalSettings, log: Log | None) -> None:
+    """Write one arm's JSON atomically (with the run and settings it came from) and report it."""
+    path = eval_path(run, arm.attack, arm.threat, arm.eps, settings.defense, arm.options)
+    write_json(path, {"run": str(run), "defense": settings.defense, "max_steps": settings.max_steps,
+                      **arm.to_json()})
+    if log is not None:
+        log(f"{run.name}: {arm.attack} {arm.threat} eps={arm.eps:g}: {arm.mean:.1f} +- {arm.std:.1f} "
+            f"({arm.wall_s:.1f} s) -> {path}")
+
+
+def evaluate(runs: list[Path], settings: EvalSettings, log: Log | None = None) -> list[RunEvaluation]:
+    """Evaluate every run (all are loaded and checked first, so a bad one fails before any episode)."""
+    validate(settings)
+    loaded = [load_agent(Path(run)) for run in runs]
+    return [evaluate_run(Path(run), settings, agent, log) for run, agent in zip(runs, loaded)]
+
+
+def aggregate(evaluations: list[RunEvaluation]) -> list[MethodSummary]:
+    """Per method, threat and eps: per-run natural, attack, average and worst scores (paper aggregation).
+
+    `average` is the paper's Average column (natural and attacks together, as its tables compute it);
+    `attack-average` leaves natural out; `worst` is each run's lowest attacked return.
+    """
+    groups: dict[tuple, list[RunEvaluation]] = {}
+    for ev in evaluations:
+        groups.setdefault(ev.group, []).append(ev)
+    summaries = []
+    for members in groups.values():
+        for threat, eps in dict.fromkeys((arm.threat, arm.eps) for arm in members[0].arms):
+            per_run: dict[str, list[float]] = {NATURAL: [ev.natural.mean for ev in members]}
+            for ev in members:
+                for arm in ev.arms:
+                    if (arm.threat, arm.eps) == (threat, eps):
+                        per_run.setdefault(arm.attack, []).append(arm.mean)
+            attacks = [v for k, v in per_run.items() if k != NATURAL]
+            per_run["average"] = np.mean([per_run[NATURAL], *attacks], axis=0).tolist()
+            per_run["attack-average"] = np.mean(attacks, axis=0).tolist()
+            per_run["worst"] = np.min(attacks, axis=0).tolist()
+            summaries.append(MethodSummary(members[0].method, members[0].env_id, threat, eps,
+                                           [ev.run for ev in members], per_run))
+    return summaries
+
+
+def summary_json(summary: MethodSummary) -> dict[str, Any]:
+    """A summary as plain JSON: method, env, threat, eps, runs, column -> mean/std/per-run."""
+    return {"method": summary.method, "env_id": summary.env_id, "threat": summary.threat, "eps": summary.eps,
+            "runs": summary.runs, "scores": {k: {"mean": m, "std": s, "per_run": summary.per_run[k]}
+                                             for k, (m, s) in summary.scores.items()}}

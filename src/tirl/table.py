@@ -1,0 +1,90 @@
+"""Paper-style result tables: rows = methods, columns = Natural, the attacks, Average, Worst; "mean ± std".
+
+Following the paper (after Kostrikov et al. 2021), every score within 5% of its column's best is
+bold: score >= best - 0.05 |best|, which is the paper's ">= 0.95 max" for positive returns and the
+rule its Reacher rows (negative returns) follow.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Mapping, Protocol, Sequence
+
+Score = tuple[float, float]  # (mean, std) over runs
+
+LABELS = {
+    "natural": "Natural",
+    "random": "Random",
+    "action-diff": "Action Diff",
+    "min-q": "Min Q",
+    "robust-sarsa": "RS",
+    "pa-ad": "PA-AD",
+    "average": "Average",
+    "attack-average": "Attack avg",
+    "worst": "Worst",
+}
+ORDER = tuple(LABELS)
+BOLD_WITHIN = 0.05
+
+
+class Summary(Protocol):
+    """What `summary_tables` reads from an aggregated result (tirl.evaluate.MethodSummary)."""
+
+    method: str
+    env_id: str
+    threat: str
+    eps: float
+
+    @property
+    def scores(self) -> Mapping[str, Score]: ...
+
+
+def near_best(values: Sequence[float], within: float = BOLD_WITHIN) -> list[bool]:
+    """Which values are within `within` (relative) of the best one."""
+    best = max(values)
+    return [v >= best - within * abs(best) for v in values]
+
+
+def format_score(score: Score, digits: int) -> str:
+    return f"{score[0]:.{digits}f} ± {score[1]:.{digits}f}"
+
+
+def digits_for(rows: Mapping[str, Mapping[str, Score]]) -> int:
+    """0 decimals for returns in the hundreds or more (MuJoCo), 2 for small ones (Reacher)."""
+    means = [abs(m) for cells in rows.values() for m, _ in cells.values()]
+    return 0 if means and max(means) >= 100 else 2
+
+
+def markdown_table(rows: Mapping[str, Mapping[str, Score]], columns: Sequence[str] | None = None,
+                   digits: int | None = None) -> str:
+    """A markdown table of method -> column -> (mean, std), bolding scores near each column's best."""
+    if columns is None:
+        present = {c for cells in rows.values() for c in cells}
+        columns = [c for c in ORDER if c in present] + sorted(present - set(ORDER))
+    digits = digits_for(rows) if digits is None else digits
+    bold: dict[tuple[str, str], bool] = {}
+    for column in columns:
+        methods = [m for m, cells in rows.items() if column in cells]
+        if methods:
+            flags = near_best([rows[m][column][0] for m in methods])
+            bold.update({(m, column): f for m, f in zip(methods, flags)})
+    lines = ["| Method | " + " | ".join(LABELS.get(c, c) for c in columns) + " |",
+             "|---|" + "---|" * len(columns)]
+    for method, cells in rows.items():
+        text = [format_score(cells[c], digits) if c in cells else "–" for c in columns]
+        text = [f"**{t}**" if bold.get((method, c)) else t for t, c in zip(text, columns)]
+        lines.append(f"| {method} | " + " | ".join(text) + " |")
+    return "\n".join(lines)
+
+
+def summary_tables(summaries: Iterable[Summary], columns: Sequence[str] | None = None) -> str:
+    """One headed markdown table per (environment, threat, eps), rows in the order given."""
+    tables: dict[tuple[str, str, float], dict[str, Mapping[str, Score]]] = {}
+    for s in summaries:
+        tables.setdefault((s.env_id, s.threat, s.eps), {})[s.method] = s.scores
+    if columns is None:
+        columns = [c for c in ORDER if c != "attack-average"]
+    parts = []
+    for (env_id, threat, eps), rows in tables.items():
+        present = [c for c in columns if any(c in cells for cells in rows.values())]
+        parts.append(f"### {env_id}, {threat}-box, eps = {eps:g}\n\n{markdown_table(rows, present)}")
+    return "\n\n".join(parts)
