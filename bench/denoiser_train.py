@@ -1,5 +1,6 @@
 """Wall time of `tirl denoiser train` (perturbation generation included) on N replay states.
 
+It prints wall and process CPU time (the CPU time tells an oversubscribed machine apart).
 Without --run it builds a throwaway run: an untrained SAC agent (the attack costs the same as on a
 trained one) and a replay buffer of N uniform-random-policy transitions, normalizer fitted on them.
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -65,18 +67,20 @@ def main(argv: list[str] | None = None) -> int:
             print(f"built random-policy run in {time.perf_counter() - t:.1f} s", file=sys.stderr)
         config = DenoiserConfig(kind=args.kind, attack=args.attack, epochs=args.epochs,
                                 refresh_every=args.refresh_every, max_states=args.states)
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         result = train_denoiser(run, config, out=Path(tmp) / f"{args.kind}.pt")
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - cpu
         if args.run is None:
             run = Path("<random-policy run>")
     summary = {"run": str(run), "kind": args.kind, "attack": args.attack, "epochs": args.epochs,
                "refresh_every": args.refresh_every, "threads": args.threads,
-               "train_states": result.metrics["train_states"], "wall_s": round(wall, 2),
-               "heldout": result.metrics["heldout"]}
+               "train_states": result.metrics["train_states"], "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
+               "load_avg_1min": os.getloadavg()[0],
+               "train": result.metrics["train"], "heldout": result.metrics["heldout"]}
     print(json.dumps(summary))
-    print(f"denoiser training on {summary['train_states']} states: {wall:.1f} s wall "
-          f"({args.epochs} epochs, perturbed set refreshed every {args.refresh_every})")
+    print(f"denoiser training on {summary['train_states']} states: {wall:.1f} s wall, {cpu:.1f} s CPU "
+          f"({args.epochs} epochs, perturbed set refreshed every {args.refresh_every}; "
+          f"load average {summary['load_avg_1min']:.1f} on {os.cpu_count()} CPUs)")
     return 0
 
 

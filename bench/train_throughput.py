@@ -105,7 +105,8 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
         else:
             sps = run_tirl(spec["defense"], spec.get("codebook_size"), spec["warmup"], spec["steps"],
                            Path(tmp) / "run")
-    return {"steps_per_s": sps, "peak_rss_mib": peak_rss_mib(), "torch_threads": torch.get_num_threads()}
+    return {"steps_per_s": sps, "peak_rss_mib": peak_rss_mib(), "torch_threads": torch.get_num_threads(),
+            "loadavg_1m_end": os.getloadavg()[0]}
 
 
 def spawn(spec: dict[str, Any]) -> dict[str, Any]:
@@ -145,7 +146,7 @@ def specs(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     out = {"tirl none": {**base, "impl": "tirl", "defense": "none"},
            "sb3": {**base, "impl": "sb3"}}
     for k in args.codebook_sizes:
-        out[f"tirl vq K={k:.0e}"] = {**base, "impl": "tirl", "defense": "vq", "codebook_size": k}
+        out[f"tirl vq K={k}"] = {**base, "impl": "tirl", "defense": "vq", "codebook_size": k}
     return out
 
 
@@ -158,20 +159,23 @@ def measure(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
             res = spawn(spec)
             runs[label].append(res)
             print(f"  [{r + 1}/{args.repeats}] {label:<16} {res['steps_per_s']:8.1f} steps/s  "
-                  f"{res['peak_rss_mib']:7.0f} MiB", file=sys.stderr, flush=True)
+                  f"{res['peak_rss_mib']:7.0f} MiB  load {res['loadavg_1m_end']:.1f}",
+                  file=sys.stderr, flush=True)
     return {label: {"spec": todo[label], "runs": rs,
                     "steps_per_s": statistics.median(x["steps_per_s"] for x in rs),
                     "peak_rss_mib": max(x["peak_rss_mib"] for x in rs)}
             for label, rs in runs.items()}
 
 
-def report(info: dict[str, Any], results: dict[str, dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
+def report(info: dict[str, Any], results: dict[str, dict[str, Any]],
+           args: argparse.Namespace) -> dict[str, Any]:
     """Print the table and return the summary that --json writes."""
     print(f"machine: {info['cpu']} | nproc {info['nproc']} (affinity {info['affinity']}) | "
           f"torch {info['torch']} | SB3 {info['stable_baselines3']} | gymnasium {info['gymnasium']} | "
           f"threads {info['threads']} | loadavg at start {info['loadavg_start'][0]:.2f}")
     print(f"{ENV_ID}: warm-up {args.warmup} steps excluded, timed {args.steps} steps "
           f"(1 update/step, batch 256), median of {args.repeats}")
+    info["loadavg_end"] = os.getloadavg()
     none = results["tirl none"]["steps_per_s"]
     header = f"{'run':<16} {'steps/s':>9} {'ms/step':>9} {'vs SB3':>8} {'vs none':>8} {'peak RSS MiB':>13}"
     print(header + "\n" + "-" * len(header))
@@ -182,11 +186,13 @@ def report(info: dict[str, Any], results: dict[str, dict[str, Any]], args: argpa
         r["step_time_ratio_vs_none"] = none / sps  # (vq step time) / (none step time)
         print(f"{label:<16} {sps:9.1f} {r['ms_per_step']:9.2f} {r['ratio_vs_sb3']:8.2f}x "
               f"{r['step_time_ratio_vs_none']:7.2f}x {r['peak_rss_mib']:13.0f}")
+    if info["loadavg_end"][0] > info["affinity"]:
+        print(f"WARNING: 1-min load average {info['loadavg_end'][0]:.1f} > {info['affinity']} cores: "
+              "other processes competed for the CPU; absolute figures are unreliable")
     print(f"tirl/SB3 throughput ratio: {results['tirl none']['ratio_vs_sb3']:.2f}")
     for label, r in results.items():
         if "vq" in label:
             print(f"VQ step-time overhead {label[5:]}: {r['step_time_ratio_vs_none']:.2f}x of defense none")
-    info["loadavg_end"] = os.getloadavg()
     return {"machine": info, "env": ENV_ID, "warmup": args.warmup, "steps": args.steps,
             "repeats": args.repeats, "results": results,
             "tirl_over_sb3": results["tirl none"]["ratio_vs_sb3"]}

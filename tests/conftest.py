@@ -10,10 +10,8 @@ from pathlib import Path
 from typing import Callable
 
 import pytest
-import torch
-
 from tirl.run import RunDir, TrainConfig
-from tirl.train import start
+from tirl.train import resume, start
 
 PENDULUM = "InvertedPendulum-v5"
 LEARNED = 950.0
@@ -35,9 +33,12 @@ def trained_pendulum(tmp_path_factory) -> Callable[[str], Path]:
         if defense in done:
             return done[defense]
         path = root / f"ip-{defense}"
-        if not (RunDir(path).exists() and RunDir(path).latest() is not None):
-            torch.set_num_threads(2)
+        if not RunDir(path).exists():
             start(pendulum_config(defense), path, progress=False).train(stop_at_return=LEARNED)
+        else:
+            trainer = resume(path, progress=False)
+            if trainer.best_eval < LEARNED and trainer.step < trainer.config.steps:
+                trainer.train(stop_at_return=LEARNED)
         done[defense] = path
         return path
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from tirl.commands import denoiser, evaluate, train
+from tirl.commands import demo, denoiser, evaluate, train
 from tirl.errors import UsageError
 
-COMMANDS = (train, evaluate, denoiser)
+COMMANDS = (train, evaluate, denoiser, demo)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -21,9 +21,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import torch
@@ -38,8 +39,8 @@ from tirl.presets import preset
 from tirl.run import RunDir, load_agent
 from tirl.transforms.denoise import DENOISERS, VAE_BETA, Denoiser, make_denoiser
 
-DEFAULT_EPOCHS = 20
-REFRESH_EVERY = 5
+DEFAULT_EPOCHS = 60
+REFRESH_EVERY = 20
 TRAIN_ATTACKS = {"min-q": ("min-q",), "action-diff": ("action-diff",), "mix": ("min-q", "action-diff")}
 DEFENSE_KIND = {"aed": "ae", "vaed": "vae"}
 FORMAT = "tirl-denoiser/1"
@@ -138,19 +139,31 @@ def perturb(attacks: list[Attack], victim: Victim, s: torch.Tensor, clean_fracti
     return out
 
 
+@contextmanager
+def single_thread() -> Iterator[None]:
+    """Run tiny-matrix work (512 x 64 layers) on one torch thread: OpenMP sync costs more than it saves."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def fit_epoch(denoiser: Denoiser, optimizer: torch.optim.Optimizer, clean: torch.Tensor, noisy: torch.Tensor,
               batch_size: int, generator: torch.Generator) -> dict[str, float]:
     """One shuffled pass over (s~, s) pairs; returns the mean loss parts."""
     denoiser.train()
     totals: dict[str, torch.Tensor] = {}
     order = torch.randperm(len(clean), generator=generator)
-    for idx in order.split(batch_size):
-        loss, parts = denoiser.objective(noisy[idx], clean[idx])
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        for k, v in parts.items():
-            totals[k] = totals.get(k, 0.0) + v * len(idx)
+    with single_thread():
+        for idx in order.split(batch_size):
+            loss, parts = denoiser.objective(noisy[idx], clean[idx])
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            for k, v in parts.items():
+                totals[k] = totals.get(k, 0.0) + v * len(idx)
     denoiser.eval()
     return {k: float(v) / len(clean) for k, v in totals.items()}
 
@@ -167,12 +180,14 @@ def train_denoiser(run: Path, config: DenoiserConfig, out: Path | None = None, p
     """Train a denoiser for the run's agent from its replay buffer; save it to out (default: in the run)."""
     config.validate()
     run = Path(run)
+    RunDir(run).config()
+    states = replay_states(run)
     agent, normalizer, train_config = load_agent(run)
     if train_config.defense != "none":
         raise UsageError(f"denoisers protect an undefended agent; {run} was trained with defense "
                          f"{train_config.defense!r}")
     eps = preset(train_config.env_id).denoiser_eps if config.eps is None else config.eps
-    clean, heldout = split_states(replay_states(run), normalizer, config)
+    clean, heldout = split_states(states, normalizer, config)
     agent.requires_grad_(False)
     victim = Victim(agent.actor, agent.critic, agent.transform, threat="white")
     t0 = time.perf_counter()
@@ -180,10 +195,10 @@ def train_denoiser(run: Path, config: DenoiserConfig, out: Path | None = None, p
         torch.manual_seed(config.seed)
         gen = torch.Generator().manual_seed(config.seed)
         attacks = training_attacks(config.attack, eps, gen)
-        denoiser, final = _fit(config, victim, attacks, clean, gen, progress)
+        denoiser, final = fit_denoiser(config, victim, attacks, clean, gen, progress)
         held = perturb(attacks, victim, heldout, 0.0, config.attack_batch, gen)
     metrics = {"env_id": train_config.env_id, "eps": eps, "train_states": len(clean), "heldout_states": len(heldout),
-               "wall_s": time.perf_counter() - t0, "final_train": final,
+               "wall_s": time.perf_counter() - t0, "train": final,
                "heldout": reconstruction_errors(denoiser, heldout, held) if len(heldout) else None}
     meta = {**dataclasses.asdict(config), "eps": eps, "env_id": train_config.env_id, "dim": denoiser.dim,
             "checkpoint": RunDir(run).latest().name}
@@ -193,9 +208,9 @@ def train_denoiser(run: Path, config: DenoiserConfig, out: Path | None = None, p
     return TrainedDenoiser(denoiser, path, metrics)
 
 
-def _fit(config: DenoiserConfig, victim: Victim, attacks: list[Attack], clean: torch.Tensor,
+def fit_denoiser(config: DenoiserConfig, victim: Victim, attacks: list[Attack], clean: torch.Tensor,
          gen: torch.Generator, progress: bool) -> tuple[Denoiser, dict[str, float]]:
-    """The epoch loop with a perturbed set refreshed every `refresh_every` epochs; also the last epoch's losses."""
+    """The epoch loop with a perturbed set refreshed every `refresh_every` epochs; also a log (last losses, times)."""
     options = {"beta": config.beta} if config.kind == "vae" else {}
     denoiser = make_denoiser(config.kind, clean.shape[1], **options)
     optimizer = torch.optim.Adam(denoiser.parameters(), lr=config.lr)
@@ -205,14 +220,18 @@ def _fit(config: DenoiserConfig, victim: Victim, attacks: list[Attack], clean: t
     def report(i: int, n: int) -> None:
         bar.set_postfix_str(f"attacking {i}/{n}")
 
-    parts: dict[str, float] = {}
+    log = {"attack_s": 0.0, "fit_s": 0.0}
     for epoch in bar:
+        t = time.perf_counter()
         if epoch % config.refresh_every == 0:
             noisy = perturb(attacks, victim, clean, config.clean_fraction, config.attack_batch, gen, report)
+        t2 = time.perf_counter()
         parts = fit_epoch(denoiser, optimizer, clean, noisy, config.batch_size, gen)
+        log["attack_s"] += t2 - t
+        log["fit_s"] += time.perf_counter() - t2
         bar.set_postfix({k: f"{v:.4g}" for k, v in parts.items()})
     bar.close()
-    return denoiser, parts
+    return denoiser, {**parts, **log}
 
 
 def save_denoiser(path: Path, denoiser: Denoiser, meta: dict[str, Any]) -> None:

@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -37,7 +39,7 @@ from tirl.transforms import Transform
 
 Log = Callable[[str], None]
 NATURAL = "natural"
-BOOKKEEPING = ("seed", "eval_every", "eval_episodes", "checkpoint_every")  # TrainConfig keys that do not define a method
+BOOKKEEPING = ("seed", "eval_every", "eval_episodes", "checkpoint_every")  # config keys that do not define a method
 
 
 @dataclass(frozen=True)
@@ -126,11 +128,10 @@ def act_pair(victim: Victim, s: torch.Tensor, s_adv: torch.Tensor) -> tuple[torc
     return a_clean, a_adv, (x_clean == x_adv).all(dim=1)
 
 
-def run_arm(victim: Victim, attack: Attack | None, env_id: str, normalizer: Normalizer, seeds: list[int],
-            max_steps: int | None = None) -> ArmResult:
-    """Play one episode per seed in lockstep; the agent acts on T(attack(s)) (clean when attack is None)."""
-    envs = [make_env(env_id) for _ in seeds]
-    obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds)]
+def run_arm(victim: Victim, attack: Attack | None, envs: Sequence[gym.Env], normalizer: Normalizer,
+            seeds: list[int], max_steps: int | None = None) -> ArmResult:
+    """Play one episode per seed in lockstep on envs[i]; the agent acts on T(attack(s)) (clean: no attack)."""
+    obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds, strict=True)]
     returns, lengths = np.zeros(len(seeds)), np.zeros(len(seeds), dtype=int)
     live = list(range(len(seeds)))
     diff_sum, unchanged, steps = 0.0, 0, 0
@@ -148,8 +149,6 @@ def run_arm(victim: Victim, attack: Attack | None, env_id: str, normalizer: Norm
             if not (terminated or truncated or (max_steps is not None and lengths[i] >= max_steps)):
                 still.append(i)
         live = still
-    for env in envs:
-        env.close()
     return ArmResult(attack=attack.name if attack is not None else NATURAL,
                      threat=victim.threat if attack is not None else "none",
                      eps=attack.eps if attack is not None else 0.0, seeds=list(seeds), returns=returns.tolist(),
@@ -208,7 +207,7 @@ def eval_path(run: Path, attack: str, threat: str, eps: float, defense: str | No
     return root / (f"{attack}-{threat}-eps{eps:g}" + (f"-{tag}" if tag else "") + ".json")
 
 
-def test_transform(run: Path, agent: SAC, defense: str | None) -> Transform:
+def deployed_transform(run: Path, agent: SAC, defense: str | None) -> Transform:
     """The transformation applied at test time: the agent's own T, or a denoiser trained for the run."""
     if defense is None:
         return agent.transform
@@ -240,8 +239,8 @@ def validate(settings: EvalSettings) -> None:
     """Reject bad settings with one clear line before any agent is loaded or episode played."""
     if settings.episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {settings.episodes}")
-    if settings.eps is not None and not settings.eps >= 0:
-        raise UsageError(f"--eps must be >= 0, got {settings.eps}")
+    if settings.eps is not None and not 0 <= settings.eps < math.inf:
+        raise UsageError(f"--eps must be a finite number >= 0, got {settings.eps}")
     if not settings.budget > 0:
         raise UsageError(f"--attack-budget must be > 0, got {settings.budget}")
     if settings.max_steps is not None and settings.max_steps < 1:
@@ -255,33 +254,67 @@ def validate(settings: EvalSettings) -> None:
         make_attack(name, 0.0, **attack_options(name, settings.options, settings.seed))
 
 
-def evaluate_run(run: Path, settings: EvalSettings, loaded: tuple[SAC, Normalizer, TrainConfig] | None = None,
+@dataclass
+class Subject:
+    """One run under evaluation: its agent, test-time T, frozen normalizer, and the episodes' envs and seeds."""
+
+    run: Path
+    env_id: str
+    agent: SAC
+    transform: Transform
+    normalizer: Normalizer
+    envs: list[gym.Env]
+    seeds: list[int]
+
+    def victim(self, threat: str = "gray") -> Victim:
+        return Victim(self.agent.actor, self.agent.critic, self.transform, threat=threat)
+
+
+Loaded = tuple[SAC, Normalizer, TrainConfig, Transform]
+
+
+def load_run(run: Path, defense: str | None) -> Loaded:
+    """A run's agent (weights frozen: attacks differentiate w.r.t. states only), normalizer, config and T."""
+    agent, normalizer, config = load_agent(run)
+    agent.requires_grad_(False)
+    return agent, normalizer, config, deployed_transform(run, agent, defense)
+
+
+def evaluate_run(run: Path, settings: EvalSettings, loaded: Loaded | None = None,
                  log: Log | None = None) -> RunEvaluation:
     """The clean arm and every attack x threat arm of one run, each written to its JSON file."""
     run = Path(run)
-    agent, normalizer, config = loaded if loaded is not None else load_agent(run)
-    transform = test_transform(run, agent, settings.defense)
+    agent, normalizer, config, transform = loaded if loaded is not None else load_run(run, settings.defense)
     eps = settings.eps if settings.eps is not None else preset(config.env_id).attack_eps
     seeds = episode_seeds(settings.episodes, settings.seed)
-    clean = Victim(agent.actor, agent.critic, transform, threat="gray")
-    natural = run_arm(clean, None, config.env_id, normalizer, seeds, settings.max_steps)
-    save_arm(run, natural, settings, log)
-    arms = []
-    for name in settings.attacks:
-        for threat in settings.threats:
-            torch.manual_seed(settings.seed)
-            victim = Victim(agent.actor, agent.critic, transform, threat=threat)
-            options = attack_options(name, settings.options, settings.seed)
-            attack = make_attack(name, eps, **options)
-            attack.prepare(victim, AttackContext(config.env_id, normalizer, cache_dir=run / "attackers",
-                                                 seed=settings.seed, budget=settings.budget))
-            attack.reset(len(seeds))
-            arm = run_arm(victim, attack, config.env_id, normalizer, seeds, settings.max_steps)
-            arm.attack, arm.options = name, {k: v for k, v in options.items() if k != "seed"}
-            save_arm(run, arm, settings, log)
-            arms.append(arm)
+    envs = [make_env(config.env_id) for _ in seeds]  # reused: every arm resets them with the same seeds
+    subject = Subject(run, config.env_id, agent, transform, normalizer, envs, seeds)
+    try:
+        natural = run_arm(subject.victim(), None, envs, normalizer, seeds, settings.max_steps)
+        save_arm(run, natural, settings, log)
+        arms = [attacked_arm(subject, name, threat, eps, settings, log)
+                for name in settings.attacks for threat in settings.threats]
+    finally:
+        for env in envs:
+            env.close()
     return RunEvaluation(str(run), config.env_id, method_name(config, settings.defense),
                          group_key(config, settings.defense), natural, arms)
+
+
+def attacked_arm(subject: Subject, name: str, threat: str, eps: float, settings: EvalSettings,
+                 log: Log | None) -> ArmResult:
+    """Build, prepare and run one attack under one threat model; save its JSON."""
+    torch.manual_seed(settings.seed)  # for attacks that draw from the global generator
+    victim = subject.victim(threat)
+    options = attack_options(name, settings.options, settings.seed)
+    attack = make_attack(name, eps, **options)
+    attack.prepare(victim, AttackContext(subject.env_id, subject.normalizer, cache_dir=subject.run / "attackers",
+                                         seed=settings.seed, budget=settings.budget))
+    attack.reset(len(subject.seeds))
+    arm = run_arm(victim, attack, subject.envs, subject.normalizer, subject.seeds, settings.max_steps)
+    arm.attack, arm.options = name, {k: v for k, v in options.items() if k != "seed"}
+    save_arm(subject.run, arm, settings, log)
+    return arm
 
 
 def save_arm(run: Path, arm: ArmResult, settings: EvalSettings, log: Log | None) -> None:
@@ -297,34 +330,54 @@ def save_arm(run: Path, arm: ArmResult, settings: EvalSettings, log: Log | None)
 def evaluate(runs: list[Path], settings: EvalSettings, log: Log | None = None) -> list[RunEvaluation]:
     """Evaluate every run (all are loaded and checked first, so a bad one fails before any episode)."""
     validate(settings)
-    loaded = [load_agent(Path(run)) for run in runs]
-    return [evaluate_run(Path(run), settings, agent, log) for run, agent in zip(runs, loaded)]
+    loaded = [load_run(Path(run), settings.defense) for run in runs]
+    return [evaluate_run(Path(run), settings, parts, log) for run, parts in zip(runs, loaded)]
 
 
 def aggregate(evaluations: list[RunEvaluation]) -> list[MethodSummary]:
     """Per method, threat and eps: per-run natural, attack, average and worst scores (paper aggregation).
 
     `average` is the paper's Average column (natural and attacks together, as its tables compute it);
-    `attack-average` leaves natural out; `worst` is each run's lowest attacked return.
+    `attack-average` leaves natural out; `worst` is each run's lowest attacked return. Every run of a
+    method must hold the same arms (as one `evaluate` call gives).
     """
     groups: dict[tuple, list[RunEvaluation]] = {}
     for ev in evaluations:
         groups.setdefault(ev.group, []).append(ev)
     summaries = []
-    for members in groups.values():
-        for threat, eps in dict.fromkeys((arm.threat, arm.eps) for arm in members[0].arms):
-            per_run: dict[str, list[float]] = {NATURAL: [ev.natural.mean for ev in members]}
-            for ev in members:
-                for arm in ev.arms:
-                    if (arm.threat, arm.eps) == (threat, eps):
-                        per_run.setdefault(arm.attack, []).append(arm.mean)
-            attacks = [v for k, v in per_run.items() if k != NATURAL]
-            per_run["average"] = np.mean([per_run[NATURAL], *attacks], axis=0).tolist()
-            per_run["attack-average"] = np.mean(attacks, axis=0).tolist()
-            per_run["worst"] = np.min(attacks, axis=0).tolist()
-            summaries.append(MethodSummary(members[0].method, members[0].env_id, threat, eps,
-                                           [ev.run for ev in members], per_run))
+    for label, members in zip(method_labels(list(groups.values())), groups.values()):
+        for threat, eps in dict.fromkeys((arm.threat, arm.eps) for arm in members[0].arms) or [("none", 0.0)]:
+            per_run = method_scores(members, threat, eps)
+            summaries.append(MethodSummary(label, members[0].env_id, threat, eps, [ev.run for ev in members],
+                                           per_run))
     return summaries
+
+
+def method_scores(members: list[RunEvaluation], threat: str, eps: float) -> dict[str, list[float]]:
+    """Column -> one value per run: natural, each attack, average, attack-average, worst."""
+    per_run: dict[str, list[float]] = {NATURAL: [ev.natural.mean for ev in members]}
+    for ev in members:
+        for arm in ev.arms:
+            if (arm.threat, arm.eps) == (threat, eps):
+                per_run.setdefault(arm.attack, []).append(arm.mean)
+    attacks = [v for k, v in per_run.items() if k != NATURAL]
+    if attacks:
+        per_run["average"] = np.mean([per_run[NATURAL], *attacks], axis=0).tolist()
+        per_run["attack-average"] = np.mean(attacks, axis=0).tolist()
+        per_run["worst"] = np.min(attacks, axis=0).tolist()
+    return per_run
+
+
+def method_labels(groups: list[list[RunEvaluation]]) -> list[str]:
+    """Each group's method name, plus the config values that tell apart groups sharing a name and env."""
+    labels = []
+    for members in groups:
+        first = members[0]
+        rivals = [dict(g[0].group) for g in groups if (g[0].method, g[0].env_id) == (first.method, first.env_id)]
+        mine = dict(first.group)
+        differ = [k for k in mine if any(r.get(k) != mine[k] for r in rivals)]
+        labels.append(first.method + (f" ({', '.join(f'{k}={mine[k]}' for k in differ)})" if differ else ""))
+    return labels
 
 
 def summary_json(summary: MethodSummary) -> dict[str, Any]:

@@ -23,6 +23,7 @@ LABELS = {
     "worst": "Worst",
 }
 ORDER = tuple(LABELS)
+PAPER_ROWS = ("SAC", "SAC-TIRL-BDR", "SAC-TIRL-VQ", "SAC-TIRL-AED", "SAC-TIRL-VAED")
 BOLD_WITHIN = 0.05
 
 
@@ -76,15 +77,22 @@ def markdown_table(rows: Mapping[str, Mapping[str, Score]], columns: Sequence[st
     return "\n".join(lines)
 
 
+def row_rank(method: str) -> int:
+    """The paper's row order (SAC, BDR, VQ, AED, VAED); other methods follow in the order given."""
+    base = method.split(" (")[0]
+    return PAPER_ROWS.index(base) if base in PAPER_ROWS else len(PAPER_ROWS)
+
+
 def summary_tables(summaries: Iterable[Summary], columns: Sequence[str] | None = None) -> str:
-    """One headed markdown table per (environment, threat, eps), rows in the order given."""
+    """One headed markdown table per (environment, threat, eps), rows in the paper's order."""
     tables: dict[tuple[str, str, float], dict[str, Mapping[str, Score]]] = {}
-    for s in summaries:
+    for s in sorted(summaries, key=lambda s: row_rank(s.method)):
         tables.setdefault((s.env_id, s.threat, s.eps), {})[s.method] = s.scores
     if columns is None:
         columns = [c for c in ORDER if c != "attack-average"]
     parts = []
     for (env_id, threat, eps), rows in tables.items():
         present = [c for c in columns if any(c in cells for cells in rows.values())]
-        parts.append(f"### {env_id}, {threat}-box, eps = {eps:g}\n\n{markdown_table(rows, present)}")
+        setting = f"{threat}-box, eps = {eps:g}" if threat in ("gray", "white") else "clean"
+        parts.append(f"### {env_id}, {setting}\n\n{markdown_table(rows, present)}")
     return "\n\n".join(parts)

@@ -33,7 +33,7 @@ from torch import nn
 
 from tirl.attacks.base import Attack, AttackContext, Victim
 from tirl.attacks.pgd import PGDConfig, pgd_maximize
-from tirl.attacks.rollout import cache_file, split_options, victim_digest
+from tirl.attacks.rollout import cache_file, pgd_settings, seeded, victim_digest
 from tirl.checkpoint import load_torch, save_torch
 from tirl.envs import make_env
 from tirl.errors import UsageError
@@ -62,6 +62,8 @@ class DirectorConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if min(self.director_steps, self.n_envs, self.n_steps, self.batch_size, self.n_epochs) < 1:
+            raise UsageError("pa-ad director_steps, n_envs, n_steps, batch_size and n_epochs must be >= 1")
 
     def policy_kwargs(self) -> dict[str, Any]:
         """SB3 policy arguments: 256-256 ReLU actor and critic, tanh-squashed gSDE actions."""
@@ -69,7 +71,8 @@ class DirectorConfig:
                 "log_std_init": self.log_std_init, "squash_output": True}
 
 
-def steer(victim: Victim, s: torch.Tensor, d: torch.Tensor, eps: float, pgd: PGDConfig) -> torch.Tensor:
+def steer(victim: Victim, s: torch.Tensor, d: torch.Tensor, eps: float, pgd: PGDConfig,
+          generator: torch.Generator | None = None) -> torch.Tensor:
     """The actor: the state in the eps-ball that moves the victim's pre-squash mean furthest along d."""
     with torch.no_grad():
         mu = victim.mean(s)[0]
@@ -80,7 +83,7 @@ def steer(victim: Victim, s: torch.Tensor, d: torch.Tensor, eps: float, pgd: PGD
         size = delta.square().sum(-1).add(1e-12).sqrt()
         return (delta * d).sum(-1) / (size * d_norm) + size
 
-    return pgd_maximize(alignment, s, eps, pgd)
+    return pgd_maximize(alignment, s, eps, pgd, generator)
 
 
 class DirectorEnv(gym.Env):
@@ -142,9 +145,16 @@ class PAAD(Attack):
 
     name = "pa-ad"
 
-    def __init__(self, eps: float, **options: Any):
+    def __init__(self, eps: float, *, steps: int = 10, step_size: float | None = None, random_start: bool = True,
+                 restarts: int = 0, keep_best: bool = False, seed: int | None = None,
+                 director_steps: int = DirectorConfig.director_steps, n_envs: int = DirectorConfig.n_envs,
+                 lr: float = DirectorConfig.lr, n_steps: int = DirectorConfig.n_steps,
+                 clip_range: float = DirectorConfig.clip_range, ent_coef: float = DirectorConfig.ent_coef):
         super().__init__(eps)
-        self.pgd, self.config = split_options(options, PGDConfig, DirectorConfig)
+        self.pgd = pgd_settings(steps, step_size, random_start, restarts, keep_best)
+        self.generator = seeded(seed)
+        self.config = DirectorConfig(director_steps=int(director_steps), n_envs=int(n_envs), lr=float(lr),
+                                     n_steps=int(n_steps), clip_range=float(clip_range), ent_coef=float(ent_coef))
         self.director: nn.Module | None = None
 
     def prepare(self, victim: Victim, context: AttackContext) -> None:
@@ -172,4 +182,4 @@ class PAAD(Attack):
             return self.director.get_distribution(s).mode()
 
     def perturb(self, victim: Victim, s: torch.Tensor) -> torch.Tensor:
-        return steer(victim, s, self.direction(s), self.eps, self.pgd)
+        return steer(victim, s, self.direction(s), self.eps, self.pgd, self.generator)

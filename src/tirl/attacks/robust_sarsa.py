@@ -1,8 +1,8 @@
 """Robust Sarsa (RS; Zhang et al. 2020): Min Q with a robust Q^pi learned from the victim's own play.
 
 `prepare` follows the SA-DDPG protocol, reduced to a CPU budget:
-1. data: `data_steps` transitions of the fixed deterministic victim tanh(mu(T(s))) plus
-   N(0, action_noise^2) exploration noise (SA-DDPG: OU noise, sigma 0.2), collected once, no attack;
+1. data: `data_steps` transitions of the fixed deterministic victim tanh(mu(T(s))) plus SA-DDPG's
+   Ornstein-Uhlenbeck exploration noise (sigma 0.2, theta 0.15, dt 0.01), collected once, no attack;
 2. critics: one fresh 256-256 ReLU Q network per (reg, action eps) of `grid`, all trained at once as
    one ensemble, by SARSA TD learning of the noise-free policy: MSE to
    r + gamma (1 - terminated) Q_targ(s', pi(s')) (time-limit ends bootstrap), plus the robustness
@@ -29,7 +29,7 @@ import copy
 import dataclasses
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -38,8 +38,9 @@ from torch import nn
 from tirl.agent.networks import EnsembleMLP
 from tirl.attacks.base import Attack, AttackContext, Victim
 from tirl.attacks.pgd import PGDConfig, pgd_maximize
-from tirl.attacks.rollout import Transitions, cache_file, run_episodes, split_options, victim_digest
+from tirl.attacks.rollout import Transitions, cache_file, pgd_settings, run_episodes, seeded, victim_digest
 from tirl.checkpoint import load_torch, save_torch
+from tirl.envs import make_env
 from tirl.errors import UsageError
 
 # (regularizer weight, action eps): plain Sarsa plus a 3 x 2 grid from the SA-PPO/SA-DDPG scan.
@@ -69,6 +70,8 @@ class SarsaConfig:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         if not self.grid or any(r < 0 or e < 0 for r, e in self.grid):
             raise UsageError(f"robust-sarsa grid needs (reg >= 0, action eps >= 0) pairs, got {self.grid}")
+        if min(self.data_steps, self.updates, self.batch_size, self.reg_steps, self.select_episodes) < 1:
+            raise UsageError("robust-sarsa data_steps, updates, batch_size, reg_steps and select_episodes must be >= 1")
 
 
 class SarsaCritics(nn.Module):
@@ -149,18 +152,22 @@ def train_critics(data: Transitions, a2: torch.Tensor, config: SarsaConfig, upda
 def collect(victim: Victim, context: AttackContext, config: SarsaConfig, steps: int,
             generator: torch.Generator) -> Transitions:
     """At least `steps` transitions of the victim's own noisy play, in rounds of lockstep episodes."""
+    envs = [make_env(context.env_id) for _ in range(ROUND)]
     parts: list[Transitions] = []
     while sum(len(p) for p in parts) < steps:
-        seeds = [DATA_SEED + 1000 * context.seed + ROUND * len(parts) + j for j in range(ROUND)]
+        seeds = [DATA_SEED + 100_000 * context.seed + ROUND * len(parts) + j for j in range(ROUND)]
         rollout = run_episodes(victim, context.normalizer, context.env_id, seeds, action_noise=config.action_noise,
-                               record=True, generator=generator)
+                               record=True, generator=generator, envs=envs)
         parts.append(rollout.transitions)
+    for env in envs:
+        env.close()
     return Transitions.cat(parts)
 
 
-def min_q_states(victim: Victim, critic: SarsaCritics, s: torch.Tensor, eps: float, pgd: PGDConfig) -> torch.Tensor:
+def min_q_states(victim: Victim, critic: SarsaCritics, s: torch.Tensor, eps: float, pgd: PGDConfig,
+                 generator: torch.Generator | None = None) -> torch.Tensor:
     """PGD in the eps-ball minimizing Q_RS(s, tanh(mu(s~))) (Q at the clean s)."""
-    return pgd_maximize(lambda x: -critic(s, torch.tanh(victim.mean(x)[0]))[0], s, eps, pgd)
+    return pgd_maximize(lambda x: -critic(s, torch.tanh(victim.mean(x)[0]))[0], s, eps, pgd, generator)
 
 
 class RobustSarsa(Attack):
@@ -168,9 +175,18 @@ class RobustSarsa(Attack):
 
     name = "robust-sarsa"
 
-    def __init__(self, eps: float, **options: Any):
+    def __init__(self, eps: float, *, steps: int = 10, step_size: float | None = None, random_start: bool = True,
+                 restarts: int = 0, keep_best: bool = False, seed: int | None = None,
+                 data_steps: int = SarsaConfig.data_steps, updates: int = SarsaConfig.updates,
+                 batch_size: int = SarsaConfig.batch_size, lr: float = SarsaConfig.lr,
+                 action_noise: float = SarsaConfig.action_noise, grid: Sequence[Sequence[float]] = GRID,
+                 reg_steps: int = SarsaConfig.reg_steps, select_episodes: int = SarsaConfig.select_episodes):
         super().__init__(eps)
-        self.pgd, self.config = split_options(options, PGDConfig, SarsaConfig)
+        self.pgd = pgd_settings(steps, step_size, random_start, restarts, keep_best)
+        self.generator = seeded(seed)
+        self.config = SarsaConfig(data_steps=int(data_steps), updates=int(updates), batch_size=int(batch_size),
+                                  lr=float(lr), action_noise=float(action_noise), grid=grid,
+                                  reg_steps=int(reg_steps), select_episodes=int(select_episodes))
         self.critic: SarsaCritics | None = None
         self.selection: dict[str, Any] = {}
 
@@ -211,12 +227,12 @@ class RobustSarsa(Attack):
 
     def _select(self, victim: Victim, critics: SarsaCritics, context: AttackContext) -> tuple[int, torch.Tensor]:
         """Index of the critic whose attack gives the lowest mean return, and every critic's mean return."""
-        seeds = [SELECT_SEED + 1000 * context.seed + j for j in range(self.config.select_episodes)]
-        means = []
+        seeds = [SELECT_SEED + 100_000 * context.seed + j for j in range(self.config.select_episodes)]
+        generator, means = torch.Generator().manual_seed(context.seed), []
         for i in range(critics.k):
             critic = critics.member(i)
             rollout = run_episodes(victim, context.normalizer, context.env_id, seeds,
-                                   perturb=lambda s: min_q_states(victim, critic, s, self.eps, self.pgd))
+                                   perturb=lambda s: min_q_states(victim, critic, s, self.eps, self.pgd, generator))
             means.append(float(rollout.returns.mean()))
         returns = torch.tensor(means)
         return int(returns.argmin()), returns
@@ -224,4 +240,4 @@ class RobustSarsa(Attack):
     def perturb(self, victim: Victim, s: torch.Tensor) -> torch.Tensor:
         if self.critic is None:
             raise UsageError("robust-sarsa needs prepare(victim, context) before it can attack")
-        return min_q_states(victim, self.critic, s, self.eps, self.pgd)
+        return min_q_states(victim, self.critic, s, self.eps, self.pgd, self.generator)

@@ -1,4 +1,4 @@
-"""What the learned attacks share: running the victim in its environment, naming cache files, options.
+"""What the learned attacks share: running the victim in its env, cache file names, PGD options.
 
 `run_episodes` plays lockstep episodes of the deterministic victim tanh(mu(T(s~))) with an optional
 state perturbation s -> s~ and action noise; Robust Sarsa uses it to collect the victim's own
@@ -8,21 +8,23 @@ are dropped from the batch, as in the evaluator.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import gymnasium as gym
 import numpy as np
 import torch
 
 from tirl.attacks.base import AttackContext, Victim
+from tirl.attacks.pgd import PGDConfig
 from tirl.envs import make_env
 from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 
+OU_THETA, OU_DT = 0.15, 0.01  # SA-DDPG's Ornstein-Uhlenbeck exploration noise
 Perturb = Callable[[torch.Tensor], torch.Tensor]  # (B, D) standardized states -> the states the agent sees
 
 
@@ -54,18 +56,28 @@ class Rollout:
 
 def run_episodes(victim: Victim, normalizer: Normalizer, env_id: str, seeds: list[int],
                  perturb: Perturb | None = None, action_noise: float = 0.0, record: bool = False,
-                 generator: torch.Generator | None = None) -> Rollout:
-    """One episode per seed, in lockstep: the victim acts on perturb(s), plus N(0, action_noise^2) noise."""
-    envs = [make_env(env_id) for _ in seeds]
+                 generator: torch.Generator | None = None, envs: list[gym.Env] | None = None) -> Rollout:
+    """One episode per seed, in lockstep: the victim acts on perturb(s), plus Ornstein-Uhlenbeck noise.
+
+    The noise is SA-DDPG's exploration for Robust Sarsa data: sigma = action_noise, theta 0.15, dt 0.01,
+    started at 0 each episode; its slow drift (time constant ~670 steps) makes the victim fail sometimes.
+
+    `envs` (at least one per seed) lets a caller reuse environments across calls; they stay open.
+    """
+    owned = envs is None
+    envs = [make_env(env_id) for _ in seeds] if owned else envs[:len(seeds)]
     obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds)]
     returns = np.zeros(len(seeds))
     live = list(range(len(seeds)))
     parts: list[Transitions] = []
+    noise = torch.zeros(len(seeds), victim.actor.act_dim)
     while live:
         s = torch.as_tensor(normalizer(np.stack([obs[i] for i in live])))
         a = victim.act(perturb(s) if perturb is not None else s)
         if action_noise > 0:
-            a = (a + action_noise * torch.randn(a.shape, generator=generator)).clamp(-1.0, 1.0)
+            drift = -OU_THETA * OU_DT * noise[live]
+            noise[live] += drift + action_noise * OU_DT ** 0.5 * torch.randn(a.shape, generator=generator)
+            a = (a + noise[live]).clamp(-1.0, 1.0)
         steps = [envs[i].step(a[j].numpy()) for j, i in enumerate(live)]
         for j, i in enumerate(live):
             obs[i], returns[i] = steps[j][0], returns[i] + float(steps[j][1])
@@ -74,8 +86,9 @@ def run_episodes(victim: Victim, normalizer: Normalizer, env_id: str, seeds: lis
                                      torch.as_tensor(normalizer(np.stack([x[0] for x in steps]))),
                                      torch.tensor([float(x[2]) for x in steps])))
         live = [i for j, i in enumerate(live) if not (steps[j][2] or steps[j][3])]
-    for env in envs:
-        env.close()
+    if owned:
+        for env in envs:
+            env.close()
     return Rollout(returns, Transitions.cat(parts) if record else None)
 
 
@@ -102,13 +115,19 @@ def cache_file(context: AttackContext, kind: str, key: dict[str, Any]) -> Path |
     return Path(context.cache_dir) / f"{kind}-{hashlib.sha256(text.encode()).hexdigest()[:16]}.pt"
 
 
-def split_options(options: dict[str, Any], *configs: type) -> list[Any]:
-    """Build each frozen dataclass in configs from the options naming its fields; unknown names raise."""
-    options, built = dict(options), []
-    for config in configs:
-        names = {f.name for f in dataclasses.fields(config)}
-        built.append(config(**{k: options.pop(k) for k in list(options) if k in names}))
-    if options:
-        valid = sorted(f.name for config in configs for f in dataclasses.fields(config))
-        raise UsageError(f"unknown attack option(s) {sorted(options)}; valid: {', '.join(valid)}")
-    return built
+def pgd_settings(steps: int, step_size: float | None, random_start: bool, restarts: int,
+                 keep_best: bool) -> PGDConfig:
+    """The PGD options every gradient attack accepts, validated."""
+    if int(steps) < 1:
+        raise UsageError(f"PGD steps must be >= 1, got {steps}")
+    if int(restarts) < 0:
+        raise UsageError(f"PGD restarts must be >= 0, got {restarts}")
+    if step_size is not None and not float(step_size) > 0:
+        raise UsageError(f"PGD step size must be > 0, got {step_size}")
+    return PGDConfig(steps=int(steps), step_size=None if step_size is None else float(step_size),
+                     random_start=bool(random_start), restarts=int(restarts), keep_best=bool(keep_best))
+
+
+def seeded(seed: int | None) -> torch.Generator | None:
+    """A generator for the attack's own random draws (PGD random starts), or None for the global one."""
+    return None if seed is None else torch.Generator().manual_seed(int(seed))

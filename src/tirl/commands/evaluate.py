@@ -28,11 +28,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--restarts", type=int, help="extra random restarts, best kept per state (default 0)")
     p.add_argument("--keep-best", action="store_true", help="keep each state's best PGD iterate, not the last")
     p.add_argument("--pre-squash", action="store_true", help="objective on the pre-squash mean mu, not tanh(mu)")
-    p.add_argument("--no-random-start", action="store_true", help="start PGD at s (the paper) instead of U(s +- eps); Action Diff then has no gradient where T(s~) = T(s)")
+    p.add_argument("--no-random-start", action="store_true",
+                   help="start PGD at s (the paper) instead of U(s +- eps); Action Diff then has "
+                        "no gradient where T(s~) = T(s)")
     p.add_argument("--attack-budget", type=float, default=1.0,
                    help="multiplies the learned attackers' (RS, PA-AD) default training budget")
     p.add_argument("--max-steps", type=int, help="cap on episode length (default: the environment's)")
-    p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch intra-op threads (1 is fastest for batches of a few dozen states)")
     p.add_argument("--json", action="store_true", help="print the aggregated numbers as JSON instead of tables")
     p.set_defaults(func=cmd_evaluate)
 

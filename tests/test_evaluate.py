@@ -1,0 +1,250 @@
+"""The batched, paired evaluator, its aggregation, the paper-style table and `tirl evaluate`'s bad inputs."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tirl.attacks import ATTACKS, Attack, AttackContext, Victim
+from tirl.cli import main
+from tirl.envs import make_env
+from tirl.evaluate import (ArmResult, EvalSettings, RunEvaluation, aggregate, episode_seeds, evaluate, group_key,
+                           run_arm)
+from tirl.run import RunDir, TrainConfig, agent_state, build_agent, load_agent
+from tirl.table import markdown_table, near_best, summary_tables
+
+PENDULUM = "InvertedPendulum-v5"
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def untrained_run(path: Path, defense: str = "none", seed: int = 0, normalizer: bool = True) -> Path:
+    """A run directory holding a freshly initialised pendulum agent (fast stand-in for a trained one)."""
+    config = TrainConfig(env_id=PENDULUM, defense=defense, bin_width=0.5, codebook_size=16, seed=seed).resolved()
+    torch.manual_seed(seed)
+    agent, norm = build_agent(config)
+    run = RunDir(path)
+    run.path.mkdir(parents=True)
+    run.write_config(config)
+    state = agent_state(agent, norm)
+    if not normalizer:
+        del state["normalizer"]
+    run.save_checkpoint(1, state, None)
+    return path
+
+
+def copy_run(src: Path, dst: Path) -> Path:
+    """A copy without logs or earlier evaluations, so evaluations never write into the shared fixture."""
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("tb", "evals", "attackers", "denoisers"))
+    return dst
+
+
+def numbers(evaluation: RunEvaluation) -> list[dict]:
+    """Every arm's results without its wall time."""
+    return [{k: v for k, v in dataclasses.asdict(arm).items() if k != "wall_s"}
+            for arm in (evaluation.natural, *evaluation.arms)]
+
+
+QUICK = EvalSettings(attacks=("random", "action-diff", "min-q"), eps=0.2, threats=("gray", "white"), episodes=3,
+                     max_steps=25, options={"steps": 5})
+
+
+def test_evaluation_is_deterministic_and_paired(tmp_path: Path) -> None:
+    run = untrained_run(tmp_path / "run", defense="bdr")
+    (first,), (second,) = evaluate([run], QUICK), evaluate([run], QUICK)
+    assert numbers(first) == numbers(second)
+    (other,) = evaluate([run], dataclasses.replace(QUICK, attacks=("min-q",), threats=("white",)))
+    assert numbers(other)[0] == numbers(first)[0]  # the clean arm does not depend on the attacks run
+    for arm in (first.natural, *first.arms):
+        assert arm.seeds == episode_seeds(3) == [12345, 12346, 12347]
+    assert first.natural.action_diff == 0 and first.natural.unchanged == 1
+    assert any(arm.unchanged < 1 for arm in first.arms)
+    assert len({(a.attack, a.threat) for a in first.arms}) == 6
+
+
+class Recorder(Attack):
+    """A learned-attack stand-in that perturbs nothing and records how the evaluator drives it."""
+
+    name = "recorder"
+    calls: list[tuple] = []
+
+    def __init__(self, eps: float, seed: int | None = None):
+        super().__init__(eps)
+        self.seed = seed
+
+    def prepare(self, victim: Victim, context: AttackContext) -> None:
+        Recorder.calls.append(("prepare", victim.threat, context, self.seed))
+
+    def reset(self, n_envs: int) -> None:
+        Recorder.calls.append(("reset", n_envs))
+
+    def perturb(self, victim: Victim, s: torch.Tensor) -> torch.Tensor:
+        return s.clone()
+
+
+def test_learned_attacks_are_prepared_and_reset_and_a_null_attack_matches_the_clean_arm(tmp_path: Path,
+                                                                                        monkeypatch) -> None:
+    monkeypatch.setitem(ATTACKS, "recorder", f"{Recorder.__module__}:Recorder")
+    monkeypatch.setattr(Recorder, "calls", [])
+    run = untrained_run(tmp_path / "run")
+    settings = dataclasses.replace(QUICK, attacks=("recorder",), seed=7, budget=0.5)
+    (result,) = evaluate([run], settings)
+    prepares = [c for c in Recorder.calls if c[0] == "prepare"]
+    assert [c[1] for c in prepares] == ["gray", "white"] and ("reset", 3) in Recorder.calls
+    context = prepares[0][2]
+    assert (context.env_id, context.cache_dir, context.seed, context.budget) == (PENDULUM, run / "attackers", 7, 0.5)
+    assert context.normalizer.frozen and prepares[0][3] == 7
+    for arm in result.arms:
+        assert arm.returns == result.natural.returns and arm.unchanged == 1 and arm.action_diff == 0
+
+
+def test_arms_are_written_as_json(tmp_path: Path) -> None:
+    run = untrained_run(tmp_path / "run")
+    evaluate([run], dataclasses.replace(QUICK, attacks=("min-q",), threats=("gray",), options={"restarts": 1}))
+    saved = json.loads((run / "evals" / "min-q-gray-eps0.2-restarts1.json").read_text())
+    natural = json.loads((run / "evals" / "natural.json").read_text())
+    assert saved["attack"] == "min-q" and saved["options"] == {"restarts": 1} and len(saved["returns"]) == 3
+    assert saved["mean"] == pytest.approx(np.mean(saved["returns"])) and natural["attack"] == "natural"
+    assert not list((run / "evals").glob(".*.tmp"))
+
+
+def test_lockstep_batch_equals_one_episode_at_a_time(tmp_path: Path) -> None:
+    agent, normalizer, config = load_agent(untrained_run(tmp_path / "run"))
+    victim = Victim(agent.actor, agent.critic, agent.transform, "gray")
+    seeds, envs = episode_seeds(5), [make_env(PENDULUM) for _ in range(5)]
+    batched = run_arm(victim, None, envs, normalizer, seeds, max_steps=200)
+    single = [run_arm(victim, None, envs[-1:], normalizer, [seed], max_steps=200) for seed in seeds]  # env reused
+    assert batched.lengths == [r.lengths[0] for r in single]
+    assert np.allclose(batched.returns, [r.returns[0] for r in single], rtol=1e-4)
+
+
+def test_min_q_lowers_the_return_of_a_trained_pendulum(trained_pendulum, tmp_path: Path) -> None:
+    run = copy_run(trained_pendulum("none"), tmp_path / "ip")
+    settings = EvalSettings(attacks=("min-q",), eps=0.3, threats=("gray",), episodes=5)
+    (result,) = evaluate([run], settings)
+    (attacked,) = result.arms
+    assert result.natural.mean > 900
+    assert attacked.mean < result.natural.mean
+    assert attacked.action_diff > 0 and attacked.unchanged == 0  # no transformation: every perturbation counts
+
+
+def arm(attack: str, mean: float, threat: str = "gray") -> ArmResult:
+    return ArmResult(attack, threat if attack != "natural" else "none", 0.1, [0, 1], [mean - 1, mean + 1], [1, 1],
+                     0.0, 0.0, 0.0)
+
+
+def fake_run(name: str, defense: str, seed: int, natural: float, attacks: dict[str, float]) -> RunEvaluation:
+    config = TrainConfig(env_id=PENDULUM, defense=defense, seed=seed).resolved()
+    return RunEvaluation(name, PENDULUM, defense, group_key(config, None), arm("natural", natural),
+                         [arm(a, m) for a, m in attacks.items()])
+
+
+def test_aggregate_is_mean_and_population_std_of_per_run_means() -> None:
+    runs = [fake_run("a0", "none", 0, 1000, {"random": 900, "min-q": 300}),
+            fake_run("a1", "none", 1, 800, {"random": 700, "min-q": 500}),
+            fake_run("b0", "bdr", 0, 1000, {"random": 1000, "min-q": 950})]
+    none, bdr = aggregate(runs)
+    assert none.runs == ["a0", "a1"] and bdr.runs == ["b0"]
+    scores = none.scores
+    assert scores["natural"] == (900, 100)  # np.std with ddof=0, as the paper
+    assert scores["min-q"] == (400, 100)
+    assert scores["worst"] == (400, 100)  # per run: min(900, 300) = 300 and min(700, 500) = 500
+    assert scores["attack-average"] == (600, 0)
+    assert scores["average"] == pytest.approx(((2200 / 3 + 2000 / 3) / 2, (2200 / 3 - 2000 / 3) / 2))
+    assert bdr.scores["worst"] == (950, 0)
+    assert (none.method, bdr.method) == ("none", "bdr")
+
+
+def test_methods_sharing_a_name_are_told_apart_by_their_config() -> None:
+    runs = [fake_run("w1", "bdr", 0, 1000, {"random": 900}), fake_run("w2", "bdr", 0, 1000, {"random": 900})]
+    runs[1].group = group_key(TrainConfig(env_id=PENDULUM, defense="bdr", bin_width=0.1).resolved(), None)
+    assert [s.method for s in aggregate(runs)] == ["bdr (bin_width=0.05)", "bdr (bin_width=0.1)"]
+
+
+def test_table_bolds_every_score_within_five_percent_of_the_best() -> None:
+    rows = {"SAC": {"natural": (1000.0, 0.0), "min-q": (736.0, 317.0)},
+            "SAC-TIRL-BDR": {"natural": (960.0, 5.0), "min-q": (963.0, 52.0)},
+            "SAC-TIRL-VQ": {"natural": (940.0, 1.0)}}
+    table = markdown_table(rows).splitlines()
+    assert table[0] == "| Method | Natural | Min Q |"
+    assert table[2] == "| SAC | **1000 ± 0** | 736 ± 317 |"
+    assert table[3] == "| SAC-TIRL-BDR | **960 ± 5** | **963 ± 52** |"
+    assert table[4] == "| SAC-TIRL-VQ | 940 ± 1 | – |"
+
+
+def test_summary_tables_use_the_papers_row_order() -> None:
+    runs = [fake_run("v", "vq", 0, 900, {"min-q": 800}), fake_run("s", "none", 0, 1000, {"min-q": 300})]
+    summaries = aggregate(runs)
+    for s, name in zip(summaries, ("SAC-TIRL-VQ", "SAC")):
+        s.method = name
+    lines = summary_tables(summaries).splitlines()
+    assert lines[0] == "### InvertedPendulum-v5, gray-box, eps = 0.1"
+    assert lines[4].startswith("| SAC | **1000 ± 0** | 300 ± 0 |") and lines[5].startswith("| SAC-TIRL-VQ |")
+
+
+def test_near_best_handles_negative_returns_like_the_papers_reacher_rows() -> None:
+    assert near_best([-3.68, -3.76, -4.46, -3.67]) == [True, True, False, True]
+    assert near_best([100.0, 95.0, 94.9]) == [True, True, False]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--attacks", "random,fgsm"], "unknown attack 'fgsm'"),
+    (["--eps", "-0.1"], "--eps must be a finite number >= 0"),
+    (["--eps", "nan"], "--eps must be a finite number >= 0"),
+    (["--eps", "inf"], "--eps must be a finite number >= 0"),
+    (["--episodes", "0"], "--episodes must be >= 1"),
+    (["--threat", "black"], "unknown --threat 'black'"),
+    (["--pgd-steps", "0"], "PGD steps must be >= 1"),
+])
+def test_cli_bad_flags_exit_2_with_one_line(tmp_path: Path, capsys, args: list[str], message: str) -> None:
+    run = untrained_run(tmp_path / "run")
+    assert main(["evaluate", str(run), *args]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("tirl: error: ") and message in err
+    assert not (run / "evals").exists()
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda p: p, "not a tirl run directory"),
+    (lambda p: (p.mkdir(), RunDir(p).write_config(TrainConfig(env_id=PENDULUM).resolved()), p)[-1], "no checkpoint"),
+    (lambda p: untrained_run(p, normalizer=False), "no normalizer"),
+    (lambda p: untrained_run(p), "denoiser"),
+])
+def test_cli_bad_runs_exit_2_with_one_line(tmp_path: Path, capsys, make, message: str) -> None:
+    good = untrained_run(tmp_path / "good")
+    bad = make(tmp_path / "bad")
+    args = ["--defense", "aed"] if message == "denoiser" else []
+    assert main(["evaluate", str(good), str(bad), "--attacks", "random", "--episodes", "1", *args]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
+    assert not (good / "evals").exists()  # every run is checked before any episode is played
+
+
+def test_cli_natural_only_prints_the_clean_table(tmp_path: Path, capsys) -> None:
+    run = untrained_run(tmp_path / "run")
+    assert main(["evaluate", str(run), "--attacks", "natural", "--episodes", "2", "--max-steps", "10"]) == 0
+    out = capsys.readouterr().out
+    assert "### InvertedPendulum-v5, clean" in out and "| Method | Natural |" in out
+
+
+def test_cli_prints_a_table_and_writes_the_arms(tmp_path: Path, capsys) -> None:
+    runs = [untrained_run(tmp_path / f"s{seed}", seed=seed) for seed in (0, 1)]
+    rc = main(["evaluate", *map(str, runs), "--attacks", "random,min-q", "--episodes", "2", "--max-steps", "20",
+               "--threat", "both", "--pgd-steps", "3"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "### InvertedPendulum-v5, gray-box, eps = 0.3" in out and "white-box" in out
+    assert "| Method | Natural | Random | Min Q | Average | Worst |" in out
+    assert (runs[1] / "evals" / "min-q-white-eps0.3-steps3.json").exists()
