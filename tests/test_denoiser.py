@@ -23,7 +23,7 @@ from tirl.transforms import Identity
 from tirl.transforms.denoise import AE, VAE, make_denoiser
 
 EPS = 0.3  # the paper's InvertedPendulum denoiser eps
-FAST = dict(max_states=4000, holdout=500, epochs=40, refresh_every=20, batch_size=64)
+FAST = dict(max_states=6000, holdout=500, epochs=30, refresh_every=15, batch_size=64)
 
 
 @pytest.fixture(scope="module")
@@ -97,8 +97,10 @@ def test_white_box_gradient_is_autograd_through_the_denoiser(kind: str) -> None:
     target = torch.tanh(white.mean(s)[0]).detach()
 
     def grad(victim: Victim, x: torch.Tensor) -> torch.Tensor:
+        """d/dx of an Action Diff (MSE) plus Min Q objective, through what the victim's threat model allows."""
         x = x.clone().requires_grad_(True)
-        objective = ((torch.tanh(victim.mean(x)[0]) - target) ** 2).sum() - victim.q(s, torch.tanh(victim.mean(x)[0])).sum()
+        action = torch.tanh(victim.mean(x)[0])
+        objective = ((action - target) ** 2).sum() - victim.q(s, action).sum()
         return torch.autograd.grad(objective, x)[0]
 
     s_tilde = s + 0.1 * torch.randn_like(s)

@@ -19,8 +19,8 @@ from tirl.train import evaluate_policy, resume, start
 
 
 def tiny(defense: str = "none", steps: int = 300, **kw) -> TrainConfig:
-    return TrainConfig(env_id=PENDULUM, defense=defense, steps=steps, warmup_steps=100, codebook_size=64,
-                       eval_every=10**9, checkpoint_every=100, eval_episodes=1, **kw)
+    settings = dict(warmup_steps=100, codebook_size=64, eval_every=10**9, checkpoint_every=100, eval_episodes=1)
+    return TrainConfig(env_id=PENDULUM, defense=defense, steps=steps, **{**settings, **kw})
 
 
 @pytest.mark.slow
@@ -122,8 +122,8 @@ def cli(args: list[str], capsys) -> tuple[int, str]:
 @pytest.mark.parametrize("args,message", [
     (["--env", "Pong-v5"], "unknown environment"),
     (["--defense", "jpeg"], "unknown defense"),
-    (["--defense", "bdr", "--bin-width", "0"], "bin width"),
-    (["--defense", "bdr", "--bin-width", "-0.1"], "bin width"),
+    (["--defense", "bdr", "--bin-width", "0"], "--bin-width"),
+    (["--defense", "bdr", "--bin-width", "-0.1"], "--bin-width"),
     (["--defense", "vq", "--codebook-size", "0"], "codebook-size"),
     (["--steps", "0"], "--steps"),
     (["--norm-freeze", "sometimes"], "--norm-freeze"),

@@ -12,6 +12,10 @@ attacks alternate over random chunks of states), at the paper's denoiser eps unl
 depend on the denoiser, so instead of attacking every minibatch we precompute one perturbed set of
 all training states in chunks of `attack_batch` and refresh it (new random starts, new clean/attack
 assignment) every `refresh_every` epochs: the attack then costs ceil(epochs / refresh_every) passes.
+Defaults: 60 epochs (about 12k Adam steps on 1e5 states), refreshed once (every 30 epochs: 2 attack
+passes), which keeps training on 1e5 states within about a minute and a half of CPU on this machine
+(bench/denoiser_train.py). The fitting runs on one torch thread (its 512 x 64 layers gain nothing
+from more); the attack uses the caller's threads.
 
 Saved as <run>/denoisers/<kind>.pt (weights-only: config + state dict) and <kind>.json (metrics).
 """
@@ -36,14 +40,15 @@ from tirl.checkpoint import load_torch, save_torch, write_json
 from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 from tirl.presets import preset
-from tirl.run import RunDir, load_agent
+from tirl.run import RunDir, TrainConfig, load_agent
 from tirl.transforms.denoise import DENOISERS, VAE_BETA, Denoiser, make_denoiser
 
 DEFAULT_EPOCHS = 60
-REFRESH_EVERY = 20
+REFRESH_EVERY = 30
 TRAIN_ATTACKS = {"min-q": ("min-q",), "action-diff": ("action-diff",), "mix": ("min-q", "action-diff")}
 DEFENSE_KIND = {"aed": "ae", "vaed": "vae"}
 FORMAT = "tirl-denoiser/1"
+REQUIRED = {"kind", "dim", "beta", "env_id"}  # config keys load_denoiser needs
 
 
 @dataclass(frozen=True)
@@ -112,13 +117,13 @@ def replay_states(run: Path) -> np.ndarray:
     return states
 
 
-def split_states(states: np.ndarray, normalizer: Normalizer, config: DenoiserConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """Standardize, then a uniform random split into (training, held-out) states."""
-    s = torch.from_numpy(normalizer(states))
-    order = torch.randperm(len(s), generator=torch.Generator().manual_seed(config.seed))
-    n_hold = min(config.holdout, len(s) // 10)
+def split_states(states: np.ndarray, normalizer: Normalizer,
+                 config: DenoiserConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """A uniform random split into (training, held-out) states, each standardized."""
+    order = torch.randperm(len(states), generator=torch.Generator().manual_seed(config.seed)).numpy()
+    n_hold = min(config.holdout, len(states) // 10)
     train = order[n_hold:] if config.max_states is None else order[n_hold:n_hold + config.max_states]
-    return s[train], s[order[:n_hold]]
+    return torch.from_numpy(normalizer(states[train])), torch.from_numpy(normalizer(states[order[:n_hold]]))
 
 
 def training_attacks(name: str, eps: float, generator: torch.Generator | None = None) -> list[Attack]:
@@ -176,20 +181,26 @@ def reconstruction_errors(denoiser: Denoiser, clean: torch.Tensor, noisy: torch.
             "clean_l2": float((denoiser(clean) - clean).norm(dim=-1).mean())}
 
 
-def train_denoiser(run: Path, config: DenoiserConfig, out: Path | None = None, progress: bool = True) -> TrainedDenoiser:
-    """Train a denoiser for the run's agent from its replay buffer; save it to out (default: in the run)."""
-    config.validate()
-    run = Path(run)
-    RunDir(run).config()
-    states = replay_states(run)
+def undefended_victim(run: Path) -> tuple[Victim, Normalizer, TrainConfig]:
+    """The run's agent as a white-box victim with frozen weights; denoisers protect agents trained with T_t = id."""
     agent, normalizer, train_config = load_agent(run)
     if train_config.defense != "none":
         raise UsageError(f"denoisers protect an undefended agent; {run} was trained with defense "
                          f"{train_config.defense!r}")
+    agent.requires_grad_(False)
+    return Victim(agent.actor, agent.critic, agent.transform, threat="white"), normalizer, train_config
+
+
+def train_denoiser(run: Path, config: DenoiserConfig, out: Path | None = None,
+                   progress: bool = True) -> TrainedDenoiser:
+    """Train a denoiser for the run's agent from its replay buffer; save it to out (default: in the run)."""
+    config.validate()
+    run = Path(run)
+    RunDir(run).config()  # one clear line for a directory that is not a run
+    states = replay_states(run)
+    victim, normalizer, train_config = undefended_victim(run)
     eps = preset(train_config.env_id).denoiser_eps if config.eps is None else config.eps
     clean, heldout = split_states(states, normalizer, config)
-    agent.requires_grad_(False)
-    victim = Victim(agent.actor, agent.critic, agent.transform, threat="white")
     t0 = time.perf_counter()
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
@@ -209,11 +220,11 @@ def train_denoiser(run: Path, config: DenoiserConfig, out: Path | None = None, p
 
 
 def fit_denoiser(config: DenoiserConfig, victim: Victim, attacks: list[Attack], clean: torch.Tensor,
-         gen: torch.Generator, progress: bool) -> tuple[Denoiser, dict[str, float]]:
+                 gen: torch.Generator, progress: bool) -> tuple[Denoiser, dict[str, float]]:
     """The epoch loop with a perturbed set refreshed every `refresh_every` epochs; also a log (last losses, times)."""
     options = {"beta": config.beta} if config.kind == "vae" else {}
     denoiser = make_denoiser(config.kind, clean.shape[1], **options)
-    optimizer = torch.optim.Adam(denoiser.parameters(), lr=config.lr)
+    optimizer = torch.optim.Adam(denoiser.parameters(), lr=config.lr, fused=True)
     bar = tqdm(range(config.epochs), disable=not progress, unit="epoch", dynamic_ncols=True,
                desc=f"denoiser {config.kind}")
 
@@ -251,19 +262,20 @@ def load_denoiser(run_path: Path, name: str) -> Denoiser:
     """The test-time T_d of a run ('aed', 'vaed' or a denoiser file), in eval mode, weights frozen."""
     path = resolve(Path(run_path), name)
     if not path.exists():
-        hint = f"; train it with `tirl denoiser train {run_path} --kind {DEFENSE_KIND[name]}`" if name in DEFENSE_KIND else ""
+        kind = DEFENSE_KIND.get(name)
+        hint = f"; train it with `tirl denoiser train {run_path} --kind {kind}`" if kind else ""
         raise UsageError(f"no denoiser at {path}{hint}")
     blob = load_torch(path)
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT or not REQUIRED <= set(blob.get("config", {})):
         raise UsageError(f"{path} is not a tirl denoiser file")
     meta = blob["config"]
-    options = {"beta": meta["beta"]} if meta["kind"] == "vae" else {}
-    denoiser = make_denoiser(meta["kind"], meta["dim"], **options)
+    _check_env(Path(run_path), meta, path)
+    denoiser = make_denoiser(meta["kind"], meta["dim"], **({"beta": meta["beta"]} if meta["kind"] == "vae" else {}))
     try:
         denoiser.load_state_dict(blob["model"])
     except (RuntimeError, KeyError) as e:
-        raise UsageError(f"{path} does not hold a valid {meta['kind']} denoiser ({str(e).splitlines()[0][:120]})") from None
-    _check_env(Path(run_path), meta, path)
+        first = str(e).splitlines()[0][:100]
+        raise UsageError(f"{path} does not hold a valid {meta['kind']} denoiser ({first})") from None
     return denoiser.eval().requires_grad_(False)
 
 

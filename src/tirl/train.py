@@ -83,7 +83,7 @@ class Trainer:
     def __init__(self, config: TrainConfig, run: RunDir, progress: bool = True):
         self.config, self.run, self.progress = config, run, progress
         self.agent, self.normalizer = build_agent(config)
-        self.replay = ReplayBuffer(min(config.replay_size, config.steps), self.agent.obs_dim, self.agent.act_dim)
+        self.replay = ReplayBuffer(config.replay_size, self.agent.obs_dim, self.agent.act_dim)
         self.env = make_env(config.env_id, seed=config.seed)
         self.rng = np.random.default_rng(config.seed)
         torch.manual_seed(config.seed)

@@ -14,7 +14,11 @@ FIELDS = ("obs", "act", "rew", "next_obs", "terminated")
 
 
 class ReplayBuffer:
-    """Fixed-capacity ring buffer; `sample` draws uniformly with replacement."""
+    """Fixed-capacity ring buffer; `sample` draws uniformly with replacement.
+
+    Arrays are allocated with np.zeros, whose pages the OS maps only when written, so a 1e6 capacity
+    costs memory only as the buffer fills.
+    """
 
     def __init__(self, capacity: int, obs_dim: int, act_dim: int):
         self.capacity, self.size, self.pos = int(capacity), 0, 0

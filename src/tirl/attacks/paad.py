@@ -22,13 +22,18 @@ shared CPU cores: see the README of the attack benchmarks or this module's tests
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import random
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Iterator
 
 import gymnasium as gym
 import numpy as np
 import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from torch import nn
 
 from tirl.attacks.base import Attack, AttackContext, Victim
@@ -40,6 +45,7 @@ from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 
 TRAIN_SEED = 40_000_000  # director training episodes: disjoint from evaluation's 12345 + i
+OBS_CLIP, OBS_EPS = 10.0, 1e-8  # the director's own observation standardization (SB3 VecNormalize defaults)
 
 
 @dataclass(frozen=True)
@@ -47,8 +53,8 @@ class DirectorConfig:
     """PPO settings of the director; director_steps is multiplied by the context budget."""
 
     director_steps: int = 100_000
-    n_envs: int = 1
-    n_steps: int = 2048
+    n_envs: int = 8
+    n_steps: int = 256  # per environment: 8 x 256 = the reference's 2048-step rollout
     batch_size: int = 64
     n_epochs: int = 10
     lr: float = 3e-4
@@ -86,58 +92,111 @@ def steer(victim: Victim, s: torch.Tensor, d: torch.Tensor, eps: float, pgd: PGD
     return pgd_maximize(alignment, s, eps, pgd, generator)
 
 
-class DirectorEnv(gym.Env):
-    """The director's MDP: observe the clean standardized state, choose a direction, get -r."""
+class DirectorVecEnv(VecEnv):
+    """n copies of the director's MDP in lockstep, sharing one batched actor (PGD) call per step.
 
-    def __init__(self, env_id: str, victim: Victim, normalizer: Normalizer, eps: float, pgd: PGDConfig):
-        self.env, self.victim, self.normalizer, self.eps, self.pgd = make_env(env_id), victim, normalizer, eps, pgd
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (normalizer.dim,), np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (victim.actor.act_dim,), np.float32)
-        self.s = np.zeros(normalizer.dim, np.float32)
+    Observation: the clean standardized state; action: a direction in [-1, 1]^|A|; reward: minus the
+    victim's reward; episodes end when the victim's do (SB3 conventions: auto-reset, with the final
+    state in info["terminal_observation"] and time-limit ends marked for bootstrapping).
+    """
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        obs, info = self.env.reset(seed=seed)
-        self.s = self.normalizer(obs)
-        return self.s, info
+    def __init__(self, env_id: str, victim: Victim, normalizer: Normalizer, eps: float, pgd: PGDConfig, n: int):
+        self.envs = [make_env(env_id) for _ in range(n)]
+        self.victim, self.normalizer, self.eps, self.pgd = victim, normalizer, eps, pgd
+        super().__init__(n, gym.spaces.Box(-np.inf, np.inf, (normalizer.dim,), np.float32),
+                         gym.spaces.Box(-1.0, 1.0, (victim.actor.act_dim,), np.float32))
+        self.s = np.zeros((n, normalizer.dim), np.float32)
+        self.directions = np.zeros((n, victim.actor.act_dim), np.float32)
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        s = torch.as_tensor(self.s)[None]
-        s_adv = steer(self.victim, s, torch.as_tensor(action, dtype=torch.float32)[None], self.eps, self.pgd)
+    def reset(self) -> np.ndarray:
+        self.s = np.stack([self.normalizer(env.reset(seed=seed)[0]) for env, seed in zip(self.envs, self._seeds)])
+        self._reset_seeds()
+        return self.s.copy()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self.directions = np.asarray(actions, np.float32)
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        s_adv = steer(self.victim, torch.as_tensor(self.s), torch.as_tensor(self.directions), self.eps, self.pgd)
         with torch.no_grad():
-            a = torch.tanh(self.victim.mean(s_adv)[0])[0]
-        obs, r, terminated, truncated, info = self.env.step(a.numpy())
-        self.s = self.normalizer(obs)
-        return self.s, -float(r), bool(terminated), bool(truncated), info
+            actions = torch.tanh(self.victim.mean(s_adv)[0]).numpy()
+        rewards, dones, infos = np.zeros(self.num_envs, np.float32), np.zeros(self.num_envs, bool), []
+        for i, env in enumerate(self.envs):
+            obs, r, terminated, truncated, info = env.step(actions[i])
+            rewards[i], dones[i], info = -float(r), terminated or truncated, dict(info)
+            self.s[i] = self.normalizer(obs)
+            if dones[i]:
+                info["terminal_observation"] = self.s[i].copy()
+                info["TimeLimit.truncated"] = truncated and not terminated
+                self.s[i] = self.normalizer(env.reset()[0])
+            infos.append(info)
+        return self.s.copy(), rewards, dones, infos
 
     def close(self) -> None:
-        self.env.close()
+        for env in self.envs:
+            env.close()
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return [getattr(self.envs[i], attr_name) for i in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        for i in self._get_indices(indices):
+            setattr(self.envs[i], attr_name, value)
+
+    def env_method(self, method_name: str, *args: Any, indices: Any = None, **kwargs: Any) -> list[Any]:
+        return [getattr(self.envs[i], method_name)(*args, **kwargs) for i in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        return [isinstance(self.envs[i], wrapper_class) for i in self._get_indices(indices)]
 
 
-def director_policy(obs_dim: int, act_dim: int, config: DirectorConfig) -> nn.Module:
-    """An SB3 policy identical to the trained director's, for weights-only loading."""
-    from stable_baselines3.common.policies import ActorCriticPolicy
+class Director(nn.Module):
+    """The trained director: its own running standardization of s, then the SB3 policy's tanh(mean)."""
 
-    obs_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
-    act_space = gym.spaces.Box(-1.0, 1.0, (act_dim,), np.float32)
-    return ActorCriticPolicy(obs_space, act_space, lambda _: 0.0, use_sde=True, **config.policy_kwargs())
+    def __init__(self, obs_dim: int, act_dim: int, config: DirectorConfig):
+        super().__init__()
+        obs_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+        act_space = gym.spaces.Box(-1.0, 1.0, (act_dim,), np.float32)
+        self.policy = ActorCriticPolicy(obs_space, act_space, lambda _: 0.0, use_sde=True, **config.policy_kwargs())
+        self.register_buffer("obs_mean", torch.zeros(obs_dim))
+        self.register_buffer("obs_var", torch.ones(obs_dim))
+
+    @torch.no_grad()
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        """Deterministic directions (B, |A|) for standardized states s (B, D)."""
+        x = ((s - self.obs_mean) / (self.obs_var + OBS_EPS).sqrt()).clamp(-OBS_CLIP, OBS_CLIP)
+        return self.policy.get_distribution(x).mode()
+
+
+@contextlib.contextmanager
+def own_rng() -> Iterator[None]:
+    """Restore the global random, numpy and torch generators afterwards (SB3 reseeds all three)."""
+    py, np_state = random.getstate(), np.random.get_state()
+    try:
+        with torch.random.fork_rng():
+            yield
+    finally:
+        random.setstate(py)
+        np.random.set_state(np_state)
 
 
 def train_director(victim: Victim, context: AttackContext, eps: float, pgd: PGDConfig,
                    config: DirectorConfig, steps: int) -> dict[str, torch.Tensor]:
-    """PPO on the director's MDP; returns the policy's state_dict."""
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    env = DummyVecEnv([lambda: DirectorEnv(context.env_id, victim, context.normalizer, eps, pgd)] * config.n_envs)
-    env.seed(TRAIN_SEED + 1000 * context.seed)
-    model = PPO("MlpPolicy", env, learning_rate=lambda progress: config.lr * progress, n_steps=config.n_steps,
-                batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
-                gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
-                use_sde=True, sde_sample_freq=config.sde_sample_freq, policy_kwargs=config.policy_kwargs(),
-                seed=context.seed, device="cpu", verbose=0)
-    model.learn(total_timesteps=steps)
+    """PPO on the director's MDP; returns the Director's state_dict. The caller's RNG state is untouched."""
+    env = VecNormalize(DirectorVecEnv(context.env_id, victim, context.normalizer, eps, pgd, config.n_envs),
+                       gamma=config.gamma, clip_obs=OBS_CLIP, epsilon=OBS_EPS)
+    with own_rng():
+        model = PPO("MlpPolicy", env, learning_rate=lambda progress: config.lr * progress, n_steps=config.n_steps,
+                    batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
+                    gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
+                    use_sde=True, sde_sample_freq=config.sde_sample_freq, policy_kwargs=config.policy_kwargs(),
+                    seed=context.seed, device="cpu", verbose=0)
+        env.seed(TRAIN_SEED + 1000 * context.seed)  # after PPO's own env.seed(seed): keep off evaluation seeds
+        model.learn(total_timesteps=steps)
     env.close()
-    return {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+    state = {f"policy.{k}": v.detach().clone() for k, v in model.policy.state_dict().items()}
+    return {**state, "obs_mean": torch.as_tensor(env.obs_rms.mean, dtype=torch.float32),
+            "obs_var": torch.as_tensor(env.obs_rms.var, dtype=torch.float32)}
 
 
 class PAAD(Attack):
@@ -149,13 +208,15 @@ class PAAD(Attack):
                  restarts: int = 0, keep_best: bool = False, seed: int | None = None,
                  director_steps: int = DirectorConfig.director_steps, n_envs: int = DirectorConfig.n_envs,
                  lr: float = DirectorConfig.lr, n_steps: int = DirectorConfig.n_steps,
-                 clip_range: float = DirectorConfig.clip_range, ent_coef: float = DirectorConfig.ent_coef):
+                 clip_range: float = DirectorConfig.clip_range, ent_coef: float = DirectorConfig.ent_coef,
+                 log_std_init: float = DirectorConfig.log_std_init, sde_sample_freq: int = DirectorConfig.sde_sample_freq):
         super().__init__(eps)
         self.pgd = pgd_settings(steps, step_size, random_start, restarts, keep_best)
         self.generator = seeded(seed)
         self.config = DirectorConfig(director_steps=int(director_steps), n_envs=int(n_envs), lr=float(lr),
-                                     n_steps=int(n_steps), clip_range=float(clip_range), ent_coef=float(ent_coef))
-        self.director: nn.Module | None = None
+                                     n_steps=int(n_steps), clip_range=float(clip_range), ent_coef=float(ent_coef),
+                                     log_std_init=float(log_std_init), sde_sample_freq=int(sde_sample_freq))
+        self.director: Director | None = None
 
     def prepare(self, victim: Victim, context: AttackContext) -> None:
         """Train the director for this victim, eps and threat model, or load it from the cache."""
@@ -165,12 +226,12 @@ class PAAD(Attack):
                "config": dataclasses.asdict(self.config)}
         path = cache_file(context, "pa-ad", key)
         if path is not None and path.exists():
-            state = load_torch(path)["policy"]
+            state = load_torch(path)["director"]
         else:
             state = train_director(victim, context, self.eps, self.pgd, self.config, steps)
             if path is not None:
-                save_torch(path, {"policy": state})
-        director = director_policy(context.normalizer.dim, victim.actor.act_dim, self.config)
+                save_torch(path, {"director": state})
+        director = Director(context.normalizer.dim, victim.actor.act_dim, self.config)
         director.load_state_dict(state)
         self.director = director.eval().requires_grad_(False)
 
@@ -178,8 +239,7 @@ class PAAD(Attack):
         """The director's deterministic direction tanh(mean) for states s (B, D)."""
         if self.director is None:
             raise UsageError("pa-ad needs prepare(victim, context) before it can attack")
-        with torch.no_grad():
-            return self.director.get_distribution(s).mode()
+        return self.director(s)
 
     def perturb(self, victim: Victim, s: torch.Tensor) -> torch.Tensor:
         return steer(victim, s, self.direction(s), self.eps, self.pgd, self.generator)

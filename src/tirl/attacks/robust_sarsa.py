@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -216,13 +215,12 @@ class RobustSarsa(Attack):
             critics.load_state_dict(load_torch(path)["critics"])
             return critics.requires_grad_(False), key
         generator = torch.Generator().manual_seed(context.seed)
-        t0 = time.perf_counter()
         data = collect(victim, context, cfg, steps, generator)
         with torch.random.fork_rng():
             torch.manual_seed(context.seed)
             critics = train_critics(data, victim.act(data.s2), cfg, updates, generator)
         if path is not None:
-            save_torch(path, {"critics": critics.state_dict(), "train_s": torch.tensor(time.perf_counter() - t0)})
+            save_torch(path, {"critics": critics.state_dict()})
         return critics, key
 
     def _select(self, victim: Victim, critics: SarsaCritics, context: AttackContext) -> tuple[int, torch.Tensor]:

@@ -93,9 +93,10 @@ def run_episodes(victim: Victim, normalizer: Normalizer, env_id: str, seeds: lis
 
 
 def victim_digest(victim: Victim, normalizer: Normalizer) -> str:
-    """SHA-256 of the victim's weights and frozen statistics: the identity of the checkpoint attacked."""
+    """SHA-256 of the victim's modules, weights and frozen statistics: the identity of what is attacked."""
     h = hashlib.sha256()
     for prefix, module in (("actor", victim.actor), ("critic", victim.critic), ("transform", victim.transform)):
+        h.update(f"{prefix}={module!r}".encode())
         for name, tensor in sorted(module.state_dict().items()):
             h.update(f"{prefix}.{name}".encode())
             h.update(tensor.detach().cpu().contiguous().numpy().tobytes())

@@ -69,7 +69,10 @@ class AE(Denoiser):
 
 
 class VAE(Denoiser):
-    """TIRL-VAED: min E[||s - D(z)||^2] + beta KL(q(z|s~) || N(0, I)), z ~ q(z|s~); test time decodes mu."""
+    """TIRL-VAED: min E_q[||s - D(z)||^2] + beta KL(q(z|s~) || N(0, I)); test time decodes the mean of q.
+
+    The paper's -log D(s|z) is taken as a Gaussian with variance 1/2, i.e. the AE's squared error.
+    """
 
     name, kind = "vaed", "vae"
 

@@ -1,0 +1,145 @@
+"""PA-AD: the actor follows the director, threat models, a short training hurts a trained pendulum,
+the budget holds, the cache loads weights-only."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from tirl.agent.sac import SAC
+from tirl.attacks import AttackContext, Victim, make_attack
+from tirl.attacks import paad
+from tirl.attacks.paad import PAAD, DirectorVecEnv, steer
+from tirl.attacks.pgd import PGDConfig
+from tirl.attacks.rollout import run_episodes
+from tirl.normalizer import Normalizer
+from tirl.run import load_agent
+from tirl.transforms import BDR, Identity, Transform
+
+EPS = 0.3
+SEEDS = [12_345 + i for i in range(3)]
+SHORT = {"director_steps": 2_048, "n_steps": 1_024}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Batch-1 PGD inside the director's environment is fastest on one thread."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def pendulum(trained_pendulum, tmp_path_factory):
+    """(victim, context) for the trained undefended pendulum, caching attackers in a fresh directory."""
+    agent, normalizer, config = load_agent(trained_pendulum("none"))
+    victim = Victim(agent.actor, agent.critic, agent.transform, "gray")
+    return victim, AttackContext(config.env_id, normalizer, cache_dir=tmp_path_factory.mktemp("attackers"))
+
+
+@pytest.fixture(scope="module")
+def prepared(pendulum):
+    """A PA-AD director trained briefly, and the seconds it took."""
+    victim, context = pendulum
+    attack = PAAD(EPS, seed=0, **SHORT)
+    start = time.perf_counter()
+    attack.prepare(victim, context)
+    return attack, time.perf_counter() - start
+
+
+def untrained_victim(transform: Transform, threat: str) -> Victim:
+    torch.manual_seed(0)
+    agent = SAC(4, 1, transform).requires_grad_(False)
+    return Victim(agent.actor, agent.critic, agent.transform, threat)
+
+
+def alignment(victim: Victim, s: torch.Tensor, s_adv: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+    """cos(delta, d) + ||delta|| of the pre-squash mean change, computed independently of the actor."""
+    with torch.no_grad():
+        delta = victim.mean(s_adv)[0] - victim.mean(s)[0]
+        return torch.nn.functional.cosine_similarity(delta, d, dim=-1) + delta.norm(dim=-1)
+
+
+def test_actor_ascends_the_directors_objective() -> None:
+    torch.manual_seed(0)
+    agent = SAC(11, 3, Identity()).requires_grad_(False)
+    victim = Victim(agent.actor, agent.critic, agent.transform, "gray")
+    s, d = torch.randn(256, 11), torch.randn(256, 3)
+    steered = steer(victim, s, d, 0.1, PGDConfig())
+    random = s + 0.1 * (2 * torch.rand(s.shape) - 1)
+    assert float((steered - s).abs().max()) <= 0.1 + 1e-6
+    assert alignment(victim, s, steered, d).mean() > alignment(victim, s, random, d).mean() + 0.3
+    delta = victim.mean(steered)[0] - victim.mean(s)[0]
+    assert torch.nn.functional.cosine_similarity(delta, d, dim=-1).mean() > 0.5
+
+
+@pytest.mark.parametrize("threat", ["gray", "white"])
+def test_director_env_follows_the_threat_model(threat: str) -> None:
+    """Gray-box: the director trains against the policy without T; white-box: through T."""
+    victim = untrained_victim(BDR(100.0), threat)  # T maps every state near the origin to 0
+    normalizer = Normalizer(4)
+    normalizer.freeze()
+    env = DirectorVecEnv("InvertedPendulum-v5", victim, normalizer, 0.0, PGDConfig(), 2)
+    actions, step = [], env.envs[0].step
+    env.envs[0].step = lambda a: actions.append(np.array(a)) or step(a)
+    env.seed(0)
+    env.reset()
+    for _ in range(5):
+        env.step_async(np.ones((2, 1), np.float32))
+        _, rewards, _, _ = env.step_wait()
+        assert np.all(rewards == -1.0)  # minus the pendulum's +1 per step alive
+    env.close()
+    through_t = torch.tanh(victim.actor(torch.zeros(1, 1, 4))[0][0, 0]).numpy()
+    assert all(np.allclose(a, through_t) for a in actions) == (threat == "white")
+
+
+def test_short_training_lowers_the_return(prepared, pendulum) -> None:
+    attack, _ = prepared
+    victim, context = pendulum
+    clean = run_episodes(victim, context.normalizer, context.env_id, SEEDS).returns
+    attack.reset(len(SEEDS))
+    attacked = run_episodes(victim, context.normalizer, context.env_id, SEEDS, perturb=lambda s: attack(victim, s))
+    assert attacked.returns.mean() < 0.8 * clean.mean(), (clean, attacked.returns)
+
+
+@pytest.mark.parametrize("threat", ["gray", "white"])
+def test_budget(prepared, pendulum, threat: str) -> None:
+    attack, _ = prepared
+    victim, context = pendulum
+    v = Victim(victim.actor, victim.critic, BDR(0.05), threat)
+    s = 3 * torch.randn(64, context.normalizer.dim, generator=torch.Generator().manual_seed(1))
+    raw = attack.perturb(v, s)  # before the base class's check
+    assert float((raw - s).abs().max()) <= EPS + 1e-5
+    assert float((raw - s).abs().max()) > 0.5 * EPS
+    assert torch.equal(make_attack("pa-ad", 0.0)(v, s), s)
+
+
+def test_second_prepare_loads_the_cache_weights_only(prepared, pendulum, monkeypatch) -> None:
+    attack, first_seconds = prepared
+    victim, context = pendulum
+    real_load, weights_only = torch.load, []
+
+    def spy(*args, **kwargs):
+        weights_only.append(kwargs.get("weights_only"))
+        return real_load(*args, **kwargs)
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a cached director must not be retrained")
+
+    monkeypatch.setattr(torch, "load", spy)
+    monkeypatch.setattr(paad, "PPO", no_training)
+    again = PAAD(EPS, seed=0, **SHORT)
+    start = time.perf_counter()
+    again.prepare(victim, context)
+    seconds = time.perf_counter() - start
+    assert seconds < 0.2 * first_seconds, (seconds, first_seconds)
+    assert weights_only and all(w is True for w in weights_only)
+    for a, b in zip(attack.director.state_dict().values(), again.director.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    s = torch.randn(8, context.normalizer.dim)
+    assert torch.equal(attack.direction(s), again.direction(s))
+    assert len(list(context.cache_dir.glob("pa-ad-*.pt"))) == 1
