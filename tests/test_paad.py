@@ -19,9 +19,10 @@ from tirl.normalizer import Normalizer
 from tirl.run import load_agent
 from tirl.transforms import BDR, Identity, Transform
 
-EPS = 0.3
+# At the paper's eps 0.3 the fixture agent resists every gradient attack (see test_robust_sarsa.py).
+EPS = 0.6
 SEEDS = [12_345 + i for i in range(3)]
-SHORT = {"director_steps": 2_048, "n_steps": 1_024}
+SHORT = {"director_steps": 4_096}
 
 
 @pytest.fixture(autouse=True)
@@ -65,6 +66,7 @@ def alignment(victim: Victim, s: torch.Tensor, s_adv: torch.Tensor, d: torch.Ten
 
 
 def test_actor_ascends_the_directors_objective() -> None:
+    """It must beat a random point of the ball on cos + norm (the released code's sign would lose)."""
     torch.manual_seed(0)
     agent = SAC(11, 3, Identity()).requires_grad_(False)
     victim = Victim(agent.actor, agent.critic, agent.transform, "gray")
@@ -103,7 +105,7 @@ def test_short_training_lowers_the_return(prepared, pendulum) -> None:
     clean = run_episodes(victim, context.normalizer, context.env_id, SEEDS).returns
     attack.reset(len(SEEDS))
     attacked = run_episodes(victim, context.normalizer, context.env_id, SEEDS, perturb=lambda s: attack(victim, s))
-    assert attacked.returns.mean() < 0.8 * clean.mean(), (clean, attacked.returns)
+    assert attacked.returns.mean() < 0.5 * clean.mean(), (clean, attacked.returns)
 
 
 @pytest.mark.parametrize("threat", ["gray", "white"])

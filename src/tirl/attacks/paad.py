@@ -1,23 +1,26 @@
 """PA-AD (Sun et al. 2022, "Who is the strongest enemy?"): a learned director steering a gradient actor.
 
-The director is a PPO policy (Stable-Baselines3) that sees the clean standardized state and outputs a
-direction d in the victim's action space, [-1, 1]^|A| (256-256 ReLU, tanh output: SB3 squashes only
-with gSDE exploration, so the director uses gSDE). The actor turns d into a state in the eps-ball by
-PGD (the usual options steps/step_size/random_start/restarts/keep_best/sign) maximizing
-cos(delta, d) + ||delta||_2 with delta = mu(s~) - mu(s), the change of the victim's pre-squash mean:
-gradient ascent on the paper's objective (the released code's single FGSM step descends it, a sign
-slip) and 10 PGD steps instead of one. The director's reward is minus the victim's raw reward;
-episodes end when the victim's do. It trains against the deterministic victim tanh(mu(.)) the
-evaluator attacks, with mu through T in white-box and without T in gray-box (the paper's gray-box
-PA-AD "excludes the transformation from the pre-trained policy"), and its actor's gradients follow
-the same threat model.
+Director: a PPO policy (Stable-Baselines3) that sees the clean standardized state and outputs a
+direction d in the victim's action space, [-1, 1]^|A| (256-256 ReLU, tanh output; SB3 squashes only
+with gSDE exploration, so the director explores with gSDE). Its reward is minus the victim's reward,
+its episodes end when the victim's do. Like the reference it standardizes its own observations and
+rewards with running statistics (SB3 VecNormalize; the reference's director sees the victim's running
+z-scores, which are tight around the victim's trajectories, and normalized rewards), and it trains
+against the stochastic victim tanh(mu + sigma n) while the evaluation attacks the deterministic one.
+Actor: PGD in the eps-ball (the usual options steps/step_size/random_start/restarts/keep_best)
+maximizing cos(delta, d) + ||delta||_2, delta = mu(s~) - mu(s), the change of the victim's pre-squash
+mean: ascent on the paper's objective (the released code's single FGSM step descends it) with 10
+steps instead of one. Threat model: in gray-box the director trains against the policy without T
+and its actor's gradients bypass T ("the transformation is excluded from the pre-trained policy");
+in white-box both go through T. The n training environments run in lockstep so that one batched
+PGD call serves them all (SB3 VecEnv), about n times cheaper than one PGD per environment.
 
-Trained once per (victim checkpoint, eps, threat, hyperparameters), cached in context.cache_dir as
-the director policy's state_dict (weights-only); inference rebuilds an identical SB3 policy.
-Default budget: `director_steps` = 100,000 environment steps times context.budget (the reference
-runs 2M; the PPO settings are SB3's, which match the reference's 2048 x 10 epochs x 64, with the
-learning rate annealed linearly to 0 as in the reference). Measured cost on InvertedPendulum-v5 on 2
-shared CPU cores: see the README of the attack benchmarks or this module's tests.
+Trained once per (victim checkpoint, eps, threat, settings) and cached in context.cache_dir as the
+director's state_dict (policy weights and observation statistics; weights-only load, no pickles).
+Default budget: director_steps = 100,000 environment steps x context.budget (the reference runs 2M),
+8 environments x 256 steps per rollout (the reference's 2048), 10 epochs of minibatch 64, learning
+rate 3e-4 annealed linearly to 0, clip 0.2, no entropy bonus. Measured on InvertedPendulum-v5 with
+2 shared CPU cores: 100k steps in about 3 minutes (about 550 steps/s).
 """
 
 from __future__ import annotations
@@ -62,9 +65,10 @@ class DirectorConfig:
     gae_lambda: float = 0.95
     clip_range: float = 0.2
     ent_coef: float = 0.0
-    log_std_init: float = -2.0
-    sde_sample_freq: int = 4
+    log_std_init: float = 0.0
+    sde_sample_freq: int = -1  # one exploration matrix per rollout: temporally coherent, state-dependent noise
     hidden: tuple[int, ...] = (256, 256)
+    stochastic_victim: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -100,9 +104,10 @@ class DirectorVecEnv(VecEnv):
     state in info["terminal_observation"] and time-limit ends marked for bootstrapping).
     """
 
-    def __init__(self, env_id: str, victim: Victim, normalizer: Normalizer, eps: float, pgd: PGDConfig, n: int):
+    def __init__(self, env_id: str, victim: Victim, normalizer: Normalizer, eps: float, pgd: PGDConfig, n: int,
+                 stochastic: bool = False):
         self.envs = [make_env(env_id) for _ in range(n)]
-        self.victim, self.normalizer, self.eps, self.pgd = victim, normalizer, eps, pgd
+        self.victim, self.normalizer, self.eps, self.pgd, self.stochastic = victim, normalizer, eps, pgd, stochastic
         super().__init__(n, gym.spaces.Box(-np.inf, np.inf, (normalizer.dim,), np.float32),
                          gym.spaces.Box(-1.0, 1.0, (victim.actor.act_dim,), np.float32))
         self.s = np.zeros((n, normalizer.dim), np.float32)
@@ -119,7 +124,9 @@ class DirectorVecEnv(VecEnv):
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
         s_adv = steer(self.victim, torch.as_tensor(self.s), torch.as_tensor(self.directions), self.eps, self.pgd)
         with torch.no_grad():
-            actions = torch.tanh(self.victim.mean(s_adv)[0]).numpy()
+            mean, log_std = self.victim.mean(s_adv)
+            noise = log_std.exp() * torch.randn(mean.shape) if self.stochastic else 0.0
+            actions = torch.tanh(mean + noise).numpy()
         rewards, dones, infos = np.zeros(self.num_envs, np.float32), np.zeros(self.num_envs, bool), []
         for i, env in enumerate(self.envs):
             obs, r, terminated, truncated, info = env.step(actions[i])
@@ -183,7 +190,8 @@ def own_rng() -> Iterator[None]:
 def train_director(victim: Victim, context: AttackContext, eps: float, pgd: PGDConfig,
                    config: DirectorConfig, steps: int) -> dict[str, torch.Tensor]:
     """PPO on the director's MDP; returns the Director's state_dict. The caller's RNG state is untouched."""
-    env = VecNormalize(DirectorVecEnv(context.env_id, victim, context.normalizer, eps, pgd, config.n_envs),
+    env = VecNormalize(DirectorVecEnv(context.env_id, victim, context.normalizer, eps, pgd, config.n_envs,
+                                      config.stochastic_victim),
                        gamma=config.gamma, clip_obs=OBS_CLIP, epsilon=OBS_EPS)
     with own_rng():
         model = PPO("MlpPolicy", env, learning_rate=lambda progress: config.lr * progress, n_steps=config.n_steps,
@@ -209,13 +217,15 @@ class PAAD(Attack):
                  director_steps: int = DirectorConfig.director_steps, n_envs: int = DirectorConfig.n_envs,
                  lr: float = DirectorConfig.lr, n_steps: int = DirectorConfig.n_steps,
                  clip_range: float = DirectorConfig.clip_range, ent_coef: float = DirectorConfig.ent_coef,
-                 log_std_init: float = DirectorConfig.log_std_init, sde_sample_freq: int = DirectorConfig.sde_sample_freq):
+                 log_std_init: float = DirectorConfig.log_std_init, sde_sample_freq: int = DirectorConfig.sde_sample_freq,
+                 stochastic_victim: bool = DirectorConfig.stochastic_victim):
         super().__init__(eps)
         self.pgd = pgd_settings(steps, step_size, random_start, restarts, keep_best)
         self.generator = seeded(seed)
         self.config = DirectorConfig(director_steps=int(director_steps), n_envs=int(n_envs), lr=float(lr),
                                      n_steps=int(n_steps), clip_range=float(clip_range), ent_coef=float(ent_coef),
-                                     log_std_init=float(log_std_init), sde_sample_freq=int(sde_sample_freq))
+                                     log_std_init=float(log_std_init), sde_sample_freq=int(sde_sample_freq),
+                                     stochastic_victim=bool(stochastic_victim))
         self.director: Director | None = None
 
     def prepare(self, victim: Victim, context: AttackContext) -> None:

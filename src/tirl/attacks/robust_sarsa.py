@@ -50,17 +50,21 @@ ROUND = 10  # episodes collected in lockstep per data round
 
 @dataclass(frozen=True)
 class SarsaConfig:
-    """RS training hyperparameters; data_steps and updates are multiplied by the context budget."""
+    """RS training hyperparameters; data_steps and updates are multiplied by the context budget.
+
+    updates x tau (200) is the number of Bellman backups the target network makes, enough for
+    gamma = 0.99 (horizon 100); SA-DDPG runs 30k updates at tau 0.01 and batch 64.
+    """
 
     data_steps: int = 30_000
-    updates: int = 6_000
-    batch_size: int = 256
+    updates: int = 4_000
+    batch_size: int = 128
     lr: float = 1e-3
     gamma: float = 0.99
-    tau: float = 0.01
+    tau: float = 0.05
     action_noise: float = 0.2
     grid: tuple[tuple[float, float], ...] = GRID
-    reg_steps: int = 5
+    reg_steps: int = 1
     hidden: tuple[int, ...] = (256, 256)
     select_episodes: int = 5
 
@@ -138,7 +142,7 @@ def train_critics(data: Transitions, a2: torch.Tensor, config: SarsaConfig, upda
         i = torch.randint(len(data), (config.batch_size,), generator=generator)
         with torch.no_grad():
             y = data.r[i] + config.gamma * (1.0 - data.terminated[i]) * target(data.s2[i], a2[i])
-        td = ((critics(data.s[i], data.a[i]) - y) ** 2).mean(-1)
+        td = nn.functional.smooth_l1_loss(critics(data.s[i], data.a[i]), y, reduction="none").mean(-1)
         penalty = action_penalty(critics, data.s[i], data.a[i], eps_a * ramp(t, updates), config.reg_steps)
         optimizer.zero_grad(set_to_none=True)
         (td + reg * penalty).sum().backward()
@@ -177,15 +181,17 @@ class RobustSarsa(Attack):
     def __init__(self, eps: float, *, steps: int = 10, step_size: float | None = None, random_start: bool = True,
                  restarts: int = 0, keep_best: bool = False, seed: int | None = None,
                  data_steps: int = SarsaConfig.data_steps, updates: int = SarsaConfig.updates,
-                 batch_size: int = SarsaConfig.batch_size, lr: float = SarsaConfig.lr,
-                 action_noise: float = SarsaConfig.action_noise, grid: Sequence[Sequence[float]] = GRID,
-                 reg_steps: int = SarsaConfig.reg_steps, select_episodes: int = SarsaConfig.select_episodes):
+                 batch_size: int = SarsaConfig.batch_size, lr: float = SarsaConfig.lr, gamma: float = SarsaConfig.gamma,
+                 tau: float = SarsaConfig.tau, action_noise: float = SarsaConfig.action_noise,
+                 grid: Sequence[Sequence[float]] = GRID, reg_steps: int = SarsaConfig.reg_steps,
+                 hidden: Sequence[int] = SarsaConfig.hidden, select_episodes: int = SarsaConfig.select_episodes):
         super().__init__(eps)
         self.pgd = pgd_settings(steps, step_size, random_start, restarts, keep_best)
         self.generator = seeded(seed)
         self.config = SarsaConfig(data_steps=int(data_steps), updates=int(updates), batch_size=int(batch_size),
-                                  lr=float(lr), action_noise=float(action_noise), grid=grid,
-                                  reg_steps=int(reg_steps), select_episodes=int(select_episodes))
+                                  lr=float(lr), gamma=float(gamma), tau=float(tau), action_noise=float(action_noise),
+                                  grid=grid, reg_steps=int(reg_steps), hidden=hidden,
+                                  select_episodes=int(select_episodes))
         self.critic: SarsaCritics | None = None
         self.selection: dict[str, Any] = {}
 

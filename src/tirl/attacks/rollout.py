@@ -56,8 +56,11 @@ class Rollout:
 
 def run_episodes(victim: Victim, normalizer: Normalizer, env_id: str, seeds: list[int],
                  perturb: Perturb | None = None, action_noise: float = 0.0, record: bool = False,
-                 generator: torch.Generator | None = None, envs: list[gym.Env] | None = None) -> Rollout:
+                 generator: torch.Generator | None = None, envs: list[gym.Env] | None = None,
+                 stochastic: bool = False) -> Rollout:
     """One episode per seed, in lockstep: the victim acts on perturb(s), plus Ornstein-Uhlenbeck noise.
+
+    The victim acts deterministically, tanh(mu(T(s~))), or with `stochastic` samples its own policy.
 
     The noise is SA-DDPG's exploration for Robust Sarsa data: sigma = action_noise, theta 0.15, dt 0.01,
     started at 0 each episode; its slow drift (time constant ~670 steps) makes the victim fail sometimes.
@@ -73,7 +76,7 @@ def run_episodes(victim: Victim, normalizer: Normalizer, env_id: str, seeds: lis
     noise = torch.zeros(len(seeds), victim.actor.act_dim)
     while live:
         s = torch.as_tensor(normalizer(np.stack([obs[i] for i in live])))
-        a = victim.act(perturb(s) if perturb is not None else s)
+        a = act(victim, perturb(s) if perturb is not None else s, stochastic, generator)
         if action_noise > 0:
             drift = -OU_THETA * OU_DT * noise[live]
             noise[live] += drift + action_noise * OU_DT ** 0.5 * torch.randn(a.shape, generator=generator)
@@ -90,6 +93,15 @@ def run_episodes(victim: Victim, normalizer: Normalizer, env_id: str, seeds: lis
         for env in envs:
             env.close()
     return Rollout(returns, Transitions.cat(parts) if record else None)
+
+
+@torch.no_grad()
+def act(victim: Victim, s: torch.Tensor, stochastic: bool, generator: torch.Generator | None) -> torch.Tensor:
+    """The agent's action on s: tanh(mu(T(s))), or a sample tanh(mu + sigma n) of its policy."""
+    if not stochastic:
+        return victim.act(s)
+    mean, log_std = victim.actor(victim.transform(s).unsqueeze(0))
+    return torch.tanh(mean + log_std.exp() * torch.randn(mean.shape, generator=generator))[0]
 
 
 def victim_digest(victim: Victim, normalizer: Normalizer) -> str:
