@@ -51,7 +51,7 @@ def prepared(pendulum):
 
 def test_training_reduces_td_loss(pendulum) -> None:
     victim, context = pendulum
-    config = SarsaConfig(grid=((0.0, 0.0), (10.0, 0.1)), batch_size=128)
+    config = SarsaConfig(grid=((0.0, 0.0), (10.0, 0.1)), batch_size=128, gamma=0.5)  # short horizon: TD error settles within the 300 steps
     generator = torch.Generator().manual_seed(0)
     data = collect(victim, context, config, 2_000, generator)
     a2 = victim.act(data.s2)

@@ -3,6 +3,7 @@
 `prepare` follows the SA-DDPG protocol, reduced to a CPU budget:
 1. data: `data_steps` transitions of the fixed deterministic victim tanh(mu(T(s))) plus SA-DDPG's
    Ornstein-Uhlenbeck exploration noise (sigma 0.2, theta 0.15, dt 0.01), collected once, no attack;
+   the slow noise drift makes a robust victim fail now and then, which is what Q has to learn;
 2. critics: one fresh 256-256 ReLU Q network per (reg, action eps) of `grid`, all trained at once as
    one ensemble, by SARSA TD learning of the noise-free policy: MSE to
    r + gamma (1 - terminated) Q_targ(s', pi(s')) (time-limit ends bootstrap), plus the robustness
@@ -14,13 +15,17 @@
 Critics depend only on the victim, so they are cached once per victim checkpoint; the selection also
 depends on eps, threat and PGD settings and is cached per those.
 
-Attack: PGD (the usual options steps/step_size/random_start/restarts/keep_best/sign) minimizing
+Attack: PGD (the usual options steps/step_size/random_start/restarts/keep_best) minimizing
 Q_RS(s, tanh(mu(s~))) with Q at the clean s, mu through T in white-box and bypassing it in gray-box.
 
-Defaults and their measured cost (InvertedPendulum-v5, 2 shared CPU cores): see `SarsaConfig`.
-Deviations from the reference: the action regularizer is found by PGD, not by IBP/CROWN bounds; one
-shared buffer for all critics (the reference re-collects it per critic, from the same distribution);
-batch 256 instead of 64, a 7-critic grid instead of 30.
+Defaults (`SarsaConfig`): 30k transitions, 4,000 updates of batch 128 (lr 1e-3, tau 0.05), 7 critics,
+5 selection episodes. Measured on InvertedPendulum-v5, 2 shared CPU cores, 1 torch thread: data about
+15-40 s, the 7 critics about 110 s, the selection about 1 min (longer when no critic breaks the
+victim, as every episode then lasts 1000 steps). Deviations from the reference: the action
+regularizer is found by one PGD step (SA-DDPG bounds it by IBP/CROWN); one buffer shared by all
+critics; 4,000 updates at tau 0.05 and batch 128 instead of 30,000 at tau 0.01 and batch 64 (the
+same 200-odd target backups, but less stable: an unregularized critic can diverge, the selection
+then drops it); 7 critics instead of 30.
 """
 
 from __future__ import annotations
@@ -142,7 +147,7 @@ def train_critics(data: Transitions, a2: torch.Tensor, config: SarsaConfig, upda
         i = torch.randint(len(data), (config.batch_size,), generator=generator)
         with torch.no_grad():
             y = data.r[i] + config.gamma * (1.0 - data.terminated[i]) * target(data.s2[i], a2[i])
-        td = nn.functional.smooth_l1_loss(critics(data.s[i], data.a[i]), y, reduction="none").mean(-1)
+        td = ((critics(data.s[i], data.a[i]) - y) ** 2).mean(-1)
         penalty = action_penalty(critics, data.s[i], data.a[i], eps_a * ramp(t, updates), config.reg_steps)
         optimizer.zero_grad(set_to_none=True)
         (td + reg * penalty).sum().backward()
