@@ -10,7 +10,10 @@ from pathlib import Path
 from typing import Callable
 
 import pytest
-from tirl.run import RunDir, TrainConfig
+import torch
+
+from tirl.attacks import AttackContext, Victim
+from tirl.run import RunDir, TrainConfig, load_agent
 from tirl.train import resume, start
 
 PENDULUM = "InvertedPendulum-v5"
@@ -43,3 +46,20 @@ def trained_pendulum(tmp_path_factory) -> Callable[[str], Path]:
         return path
 
     return get
+
+
+@pytest.fixture
+def one_thread():
+    """Small-batch PGD and critic updates run fastest on one torch thread."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def pendulum(trained_pendulum, tmp_path_factory) -> tuple[Victim, AttackContext]:
+    """(gray-box victim, attack context) for the trained undefended pendulum; attackers cached afresh."""
+    agent, normalizer, config = load_agent(trained_pendulum("none"))
+    victim = Victim(agent.actor, agent.critic, agent.transform, "gray")
+    return victim, AttackContext(config.env_id, normalizer, cache_dir=tmp_path_factory.mktemp("attackers"))

@@ -15,13 +15,7 @@ OBS, ACT = 11, 3  # Hopper's dimensions
 GRADIENT = ("action-diff", "min-q")
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """PGD on small batches is fastest on one thread (and far slower with two on a busy machine)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def victim(transform=None, threat: str = "gray", seed: int = 0) -> Victim:

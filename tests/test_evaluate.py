@@ -22,12 +22,7 @@ from tirl.table import markdown_table, near_best, summary_tables
 PENDULUM = "InvertedPendulum-v5"
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def untrained_run(path: Path, defense: str = "none", seed: int = 0, normalizer: bool = True) -> Path:

@@ -10,13 +10,12 @@ import pytest
 import torch
 
 from tirl.agent.sac import SAC
-from tirl.attacks import AttackContext, Victim, make_attack
+from tirl.attacks import Victim, make_attack
 from tirl.attacks import paad
 from tirl.attacks.paad import PAAD, DirectorVecEnv, steer
 from tirl.attacks.pgd import PGDConfig
 from tirl.attacks.rollout import run_episodes
 from tirl.normalizer import Normalizer
-from tirl.run import load_agent
 from tirl.transforms import BDR, Identity, Transform
 
 # At the paper's eps 0.3 the fixture agent resists every gradient attack (see test_robust_sarsa.py).
@@ -25,21 +24,18 @@ SEEDS = [12_345 + i for i in range(3)]
 SHORT = {"director_steps": 4_096}
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(autouse=True, scope="module")
 def one_thread():
-    """Batch-1 PGD inside the director's environment is fastest on one thread."""
+    """Small-batch PGD and PPO updates are fastest on one thread (two are far slower on a busy machine).
+
+    Module scope, so that it is in force before the module-scoped training fixtures run.
+    """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
 
 
-@pytest.fixture(scope="module")
-def pendulum(trained_pendulum, tmp_path_factory):
-    """(victim, context) for the trained undefended pendulum, caching attackers in a fresh directory."""
-    agent, normalizer, config = load_agent(trained_pendulum("none"))
-    victim = Victim(agent.actor, agent.critic, agent.transform, "gray")
-    return victim, AttackContext(config.env_id, normalizer, cache_dir=tmp_path_factory.mktemp("attackers"))
 
 
 @pytest.fixture(scope="module")

@@ -7,10 +7,9 @@ import time
 import pytest
 import torch
 
-from tirl.attacks import AttackContext, Victim, make_attack
+from tirl.attacks import Victim, make_attack
 from tirl.attacks.robust_sarsa import RobustSarsa, SarsaConfig, collect, td_loss, train_critics
 from tirl.attacks.rollout import cache_file, run_episodes, victim_digest
-from tirl.run import load_agent
 from tirl.transforms import BDR
 
 # The fixture agent (stopped as soon as it balances) resists every gradient attack at the paper's
@@ -22,21 +21,18 @@ SMALL = {"data_steps": 5_000, "updates": 500, "batch_size": 64, "grid": ((0.3, 0
          "select_episodes": 1}
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(autouse=True, scope="module")
 def one_thread():
-    """Small-batch PGD and critic updates are fastest on one thread on a busy 2-core machine."""
+    """Small-batch PGD and critic updates are fastest on one thread (two are far slower on a busy machine).
+
+    Module scope, so that it is in force before the module-scoped training fixtures run.
+    """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
 
 
-@pytest.fixture(scope="module")
-def pendulum(trained_pendulum, tmp_path_factory):
-    """(victim, context) for the trained undefended pendulum, caching attackers in a fresh directory."""
-    agent, normalizer, config = load_agent(trained_pendulum("none"))
-    victim = Victim(agent.actor, agent.critic, agent.transform, "gray")
-    return victim, AttackContext(config.env_id, normalizer, cache_dir=tmp_path_factory.mktemp("attackers"))
 
 
 @pytest.fixture(scope="module")
