@@ -36,8 +36,6 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
-
-
 @pytest.fixture(scope="module")
 def prepared(pendulum):
     """A PA-AD director trained briefly, and the seconds it took."""

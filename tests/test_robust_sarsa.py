@@ -33,8 +33,6 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
-
-
 @pytest.fixture(scope="module")
 def prepared(pendulum):
     """A Robust Sarsa attack trained at a small budget, and the seconds it took."""
@@ -47,7 +45,7 @@ def prepared(pendulum):
 
 def test_training_reduces_td_loss(pendulum) -> None:
     victim, context = pendulum
-    config = SarsaConfig(grid=((0.0, 0.0), (10.0, 0.1)), batch_size=128, gamma=0.5)  # short horizon: TD error settles within the 300 steps
+    config = SarsaConfig(grid=((0.0, 0.0), (10.0, 0.1)), batch_size=128, gamma=0.5)  # TD settles in 300 updates
     generator = torch.Generator().manual_seed(0)
     data = collect(victim, context, config, 2_000, generator)
     a2 = victim.act(data.s2)
