@@ -53,7 +53,12 @@ OBS_CLIP, OBS_EPS = 10.0, 1e-8  # the director's own observation standardization
 
 @dataclass(frozen=True)
 class DirectorConfig:
-    """PPO settings of the director; director_steps is multiplied by the context budget."""
+    """PPO settings of the director; director_steps is multiplied by the context budget.
+
+    stochastic_victim: train against tanh(mu + sigma n), as the reference does (its PPO victim samples
+    during adversary training); a robust deterministic victim rarely fails under random directions,
+    which leaves the director no signal to learn from, while the noisy one fails often enough.
+    """
 
     director_steps: int = 100_000
     n_envs: int = 8
@@ -217,7 +222,8 @@ class PAAD(Attack):
                  director_steps: int = DirectorConfig.director_steps, n_envs: int = DirectorConfig.n_envs,
                  lr: float = DirectorConfig.lr, n_steps: int = DirectorConfig.n_steps,
                  clip_range: float = DirectorConfig.clip_range, ent_coef: float = DirectorConfig.ent_coef,
-                 log_std_init: float = DirectorConfig.log_std_init, sde_sample_freq: int = DirectorConfig.sde_sample_freq,
+                 log_std_init: float = DirectorConfig.log_std_init,
+                 sde_sample_freq: int = DirectorConfig.sde_sample_freq,
                  stochastic_victim: bool = DirectorConfig.stochastic_victim):
         super().__init__(eps)
         self.pgd = pgd_settings(steps, step_size, random_start, restarts, keep_best)

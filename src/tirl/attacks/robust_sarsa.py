@@ -19,13 +19,13 @@ Attack: PGD (the usual options steps/step_size/random_start/restarts/keep_best) 
 Q_RS(s, tanh(mu(s~))) with Q at the clean s, mu through T in white-box and bypassing it in gray-box.
 
 Defaults (`SarsaConfig`): 30k transitions, 4,000 updates of batch 128 (lr 1e-3, tau 0.05), 7 critics,
-5 selection episodes. Measured on InvertedPendulum-v5, 2 shared CPU cores, 1 torch thread: data about
-15-40 s, the 7 critics about 110 s, the selection about 1 min (longer when no critic breaks the
-victim, as every episode then lasts 1000 steps). Deviations from the reference: the action
-regularizer is found by one PGD step (SA-DDPG bounds it by IBP/CROWN); one buffer shared by all
-critics; 4,000 updates at tau 0.05 and batch 128 instead of 30,000 at tau 0.01 and batch 64 (the
-same 200-odd target backups, but less stable: an unregularized critic can diverge, the selection
-then drops it); 7 critics instead of 30.
+5 selection episodes. Measured on InvertedPendulum-v5, 2 shared CPU cores, 1 torch thread: 3.4 min
+in all (data 4 s, the 7 critics about 2 min, the selection about 70 s when no critic breaks the
+victim, as every episode then lasts 1000 steps; on a busy machine several times that).
+Deviations from the reference: the action regularizer is found by one PGD step (SA-DDPG bounds it
+by IBP/CROWN); one buffer shared by all critics; 4,000 updates at tau 0.05 and batch 128 instead of
+30,000 at tau 0.01 and batch 64 (200 target backups against 300, and less stable: an unregularized
+critic can diverge, and the selection then passes it over); 7 critics instead of 30.
 """
 
 from __future__ import annotations
