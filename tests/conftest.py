@@ -48,9 +48,10 @@ def trained_pendulum(tmp_path_factory) -> Callable[[str], Path]:
     return get
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def one_thread():
-    """Small-batch PGD and critic updates run fastest on one torch thread."""
+    """Small-batch PGD, critic and PPO updates run fastest on one torch thread (module scope, so
+    module-scoped attacker-training fixtures that request it run under it too)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

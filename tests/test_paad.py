@@ -24,20 +24,11 @@ SEEDS = [12_345 + i for i in range(3)]
 SHORT = {"director_steps": 4_096}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Small-batch PGD and PPO updates are fastest on one thread (two are far slower on a busy machine).
-
-    Module scope, so that it is in force before the module-scoped training fixtures run.
-    """
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
-def prepared(pendulum):
+def prepared(one_thread, pendulum):
     """A PA-AD director trained briefly, and the seconds it took."""
     victim, context = pendulum
     attack = PAAD(EPS, seed=0, **SHORT)

@@ -21,20 +21,11 @@ SMALL = {"data_steps": 5_000, "updates": 500, "batch_size": 64, "grid": ((0.3, 0
          "select_episodes": 1}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Small-batch PGD and critic updates are fastest on one thread (two are far slower on a busy machine).
-
-    Module scope, so that it is in force before the module-scoped training fixtures run.
-    """
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
-def prepared(pendulum):
+def prepared(one_thread, pendulum):
     """A Robust Sarsa attack trained at a small budget, and the seconds it took."""
     victim, context = pendulum
     attack = RobustSarsa(EPS, seed=0, **SMALL)
