@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,sb3]'
+	$(BIN)/pip install --quiet -e '.[test,sb3,report]'
 	touch $(STAMP)
 
 install: $(STAMP)

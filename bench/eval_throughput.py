@@ -1,8 +1,9 @@
-"""Evaluation throughput under Min Q (PGD-10) on Hopper-v5: lockstep batch vs one state at a time.
+"""Evaluation throughput under Min Q (PGD-10) on Hopper-v5: lockstep batch vs one state at a time vs clean.
 
-Both loops run the same evaluator (`tirl.evaluate.run_arm`) on an untrained Hopper agent: the batched
+All loops run the same evaluator (`tirl.evaluate.run_arm`) on an untrained Hopper agent: the batched
 one plays all N episodes in lockstep, so each PGD step is one computation over the live episodes;
-the baseline plays the episodes one after another, attacking a single state per step.
+the baseline plays the episodes one after another, attacking a single state per step; the clean
+run plays the same N episodes in lockstep without an attack (performance issue, target 4).
 
     python bench/eval_throughput.py --episodes 50 --max-steps 1000
 """
@@ -10,6 +11,8 @@ the baseline plays the episodes one after another, attacking a single state per 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import time
 
 import torch
@@ -52,16 +55,24 @@ def main() -> None:
         return MinQ(eps, steps=args.pgd_steps, seed=0)
 
     batched, t_batched = timed(lambda: [run_arm(victim, attack(), envs, normalizer, seeds, args.max_steps)])
+    clean, t_clean = timed(lambda: [run_arm(victim, None, envs, normalizer, seeds, args.max_steps)])
     single, t_single = timed(lambda: [run_arm(victim, attack(), envs[:1], normalizer, [seed], args.max_steps)
                                       for seed in seeds])
     print(f"{ENV_ID}, Min Q PGD-{args.pgd_steps}, eps {eps}, {args.episodes} episodes (max {args.max_steps} steps), "
-          f"{args.threads} thread(s), untrained agent")
+          f"{args.threads} thread(s), untrained agent, load average {os.getloadavg()[0]:.1f}")
     print(f"{'loop':<24}{'wall s':>9}{'env steps':>11}{'episodes/s':>12}{'steps/s':>10}")
-    rows = {"batched (lockstep)": (batched, t_batched), "one state at a time": (single, t_single)}
+    rows = {"batched (lockstep)": (batched, t_batched), "one state at a time": (single, t_single),
+            "clean (lockstep)": (clean, t_clean)}
+    per_step = {}
     for name, (results, wall) in rows.items():
         steps = sum(sum(r.lengths) for r in results)
+        per_step[name] = wall / steps
         print(f"{name:<24}{wall:>9.2f}{steps:>11d}{args.episodes / wall:>12.2f}{steps / wall:>10.0f}")
-    print(f"speed-up (episodes/s, batched / one at a time): {t_single / t_batched:.1f}x")
+    print(f"speed-up (episodes/s, batched / one at a time): {t_single / t_batched:.1f}x (target >= 10x)")
+    print(f"attacked / clean wall time, both batched: {t_batched / t_clean:.2f}x "
+          f"(per env step {per_step['batched (lockstep)'] / per_step['clean (lockstep)']:.2f}x; target <= 5x)")
+    print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB; "
+          f"load average at end {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ Set TIRL_TEST_CACHE=DIR to keep them between sessions while developing (CI train
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 from typing import Callable
 
@@ -13,7 +14,7 @@ import pytest
 import torch
 
 from tirl.attacks import AttackContext, Victim
-from tirl.run import RunDir, TrainConfig, load_agent
+from tirl.run import RunDir, TrainConfig, agent_state, build_agent, load_agent
 from tirl.train import resume, start
 
 PENDULUM = "InvertedPendulum-v5"
@@ -64,3 +65,24 @@ def pendulum(trained_pendulum, tmp_path_factory) -> tuple[Victim, AttackContext]
     agent, normalizer, config = load_agent(trained_pendulum("none"))
     victim = Victim(agent.actor, agent.critic, agent.transform, "gray")
     return victim, AttackContext(config.env_id, normalizer, cache_dir=tmp_path_factory.mktemp("attackers"))
+
+
+def untrained_run(path: Path, defense: str = "none", seed: int = 0, normalizer: bool = True) -> Path:
+    """A run directory holding a freshly initialised pendulum agent (fast stand-in for a trained one)."""
+    config = TrainConfig(env_id=PENDULUM, defense=defense, bin_width=0.5, codebook_size=16, seed=seed).resolved()
+    torch.manual_seed(seed)
+    agent, norm = build_agent(config)
+    run = RunDir(path)
+    run.path.mkdir(parents=True)
+    run.write_config(config)
+    state = agent_state(agent, norm)
+    if not normalizer:
+        del state["normalizer"]
+    run.save_checkpoint(1, state, None)
+    return path
+
+
+def copy_run(src: Path, dst: Path) -> Path:
+    """A copy without logs or earlier evaluations, so evaluations never write into the shared fixture."""
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("tb", "evals", "attackers", "denoisers"))
+    return dst

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -16,34 +15,15 @@ from tirl.cli import main
 from tirl.envs import make_env
 from tirl.evaluate import (ArmResult, EvalSettings, RunEvaluation, aggregate, episode_seeds, evaluate, group_key,
                            run_arm)
-from tirl.run import RunDir, TrainConfig, agent_state, build_agent, load_agent
+from tirl.run import RunDir, TrainConfig, load_agent
 from tirl.table import markdown_table, near_best, summary_tables
+
+from conftest import copy_run, untrained_run
 
 PENDULUM = "InvertedPendulum-v5"
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-
-
-def untrained_run(path: Path, defense: str = "none", seed: int = 0, normalizer: bool = True) -> Path:
-    """A run directory holding a freshly initialised pendulum agent (fast stand-in for a trained one)."""
-    config = TrainConfig(env_id=PENDULUM, defense=defense, bin_width=0.5, codebook_size=16, seed=seed).resolved()
-    torch.manual_seed(seed)
-    agent, norm = build_agent(config)
-    run = RunDir(path)
-    run.path.mkdir(parents=True)
-    run.write_config(config)
-    state = agent_state(agent, norm)
-    if not normalizer:
-        del state["normalizer"]
-    run.save_checkpoint(1, state, None)
-    return path
-
-
-def copy_run(src: Path, dst: Path) -> Path:
-    """A copy without logs or earlier evaluations, so evaluations never write into the shared fixture."""
-    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("tb", "evals", "attackers", "denoisers"))
-    return dst
 
 
 def numbers(evaluation: RunEvaluation) -> list[dict]:

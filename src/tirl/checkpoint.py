@@ -7,6 +7,7 @@ Torch files are read with `weights_only=True`: tensors and plain containers only
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import io
 import json
@@ -23,7 +24,7 @@ MANIFEST = "manifest.json"
 
 
 def atomic_write(path: Path, write: Callable[[Any], None]) -> None:
-    """Call write(file) on a temp file beside path, fsync, then rename over path."""
+    """Call write(file) on a temp file beside path, fsync, then rename over path (a full disk: UsageError)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -32,8 +33,11 @@ def atomic_write(path: Path, write: Callable[[Any], None]) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise UsageError(f"disk full while writing {path}; nothing was replaced (free space, then retry "
+                             "or --resume)") from None
         raise
 
 

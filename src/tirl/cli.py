@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from tirl.commands import demo, denoiser, evaluate, train
+from tirl.commands import certify, demo, denoiser, evaluate, export, grid, report, sb3, train
 from tirl.errors import UsageError
 
-COMMANDS = (train, evaluate, denoiser, demo)
+COMMANDS = (train, evaluate, certify, denoiser, export, grid, report, sb3, demo)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -28,17 +28,20 @@ import torch
 from tirl.agent.sac import SAC
 from tirl.attacks import PAPER_ATTACKS, Attack, AttackContext, Victim, attack_class, make_attack
 from tirl.attacks.base import THREATS
+from tirl.certify import certifiable, certified
 from tirl.checkpoint import write_json
 from tirl.envs import make_env
 from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 from tirl.presets import preset
+from tirl.provenance import provenance
 from tirl.run import TrainConfig, load_agent
 from tirl.train import EVAL_SEED
 from tirl.transforms import Transform
 
 Log = Callable[[str], None]
 NATURAL = "natural"
+WAVE = 100  # episodes played in lockstep: one batched attack call per step for up to WAVE states
 BOOKKEEPING = ("seed", "eval_every", "eval_episodes", "checkpoint_every")  # config keys that do not define a method
 
 
@@ -71,6 +74,7 @@ class ArmResult:
     unchanged: float  # fraction of steps with T(s~) == T(s) exactly
     wall_s: float
     options: dict[str, Any] = field(default_factory=dict)
+    certified: float | None = None  # fraction of steps whose clean s is certified at eps (None: T has no certificate)
 
     @property
     def mean(self) -> float:
@@ -128,20 +132,52 @@ def act_pair(victim: Victim, s: torch.Tensor, s_adv: torch.Tensor) -> tuple[torc
     return a_clean, a_adv, (x_clean == x_adv).all(dim=1)
 
 
+@dataclass
+class Tally:
+    """Per-step diagnostics summed over an arm's steps."""
+
+    action_diff: float = 0.0
+    unchanged: int = 0
+    certified: int = 0
+    steps: int = 0
+
+
 def run_arm(victim: Victim, attack: Attack | None, envs: Sequence[gym.Env], normalizer: Normalizer,
             seeds: list[int], max_steps: int | None = None) -> ArmResult:
-    """Play one episode per seed in lockstep on envs[i]; the agent acts on T(attack(s)) (clean: no attack)."""
-    obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds, strict=True)]
+    """One episode per seed, len(envs) at a time in lockstep (so memory stays bounded however many
+    episodes); the agent acts on T(attack(s)) (clean: no attack)."""
     returns, lengths = np.zeros(len(seeds)), np.zeros(len(seeds), dtype=int)
+    certify = attack is not None and certifiable(victim.transform)
+    tally, start = Tally(), time.perf_counter()
+    for first in range(0, len(seeds), len(envs)):
+        wave = range(first, min(first + len(envs), len(seeds)))
+        if attack is not None:
+            attack.reset(len(wave))
+        play_wave(victim, attack, envs, normalizer, [seeds[i] for i in wave], max_steps, certify, tally,
+                  returns[wave.start:wave.stop], lengths[wave.start:wave.stop])
+    steps = max(tally.steps, 1)
+    return ArmResult(attack=attack.name if attack is not None else NATURAL,
+                     threat=victim.threat if attack is not None else "none",
+                     eps=attack.eps if attack is not None else 0.0, seeds=list(seeds), returns=returns.tolist(),
+                     lengths=lengths.tolist(), action_diff=tally.action_diff / steps,
+                     unchanged=tally.unchanged / steps, wall_s=time.perf_counter() - start,
+                     certified=tally.certified / steps if certify else None)
+
+
+def play_wave(victim: Victim, attack: Attack | None, envs: Sequence[gym.Env], normalizer: Normalizer,
+              seeds: list[int], max_steps: int | None, certify: bool, tally: Tally, returns: np.ndarray,
+              lengths: np.ndarray) -> None:
+    """Play episode i on envs[i] from seeds[i], all in lockstep; finished ones drop out of the batch.
+    Fills returns and lengths (views into the arm's arrays) and adds to the tally."""
+    obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds)]
     live = list(range(len(seeds)))
-    diff_sum, unchanged, steps = 0.0, 0, 0
-    start = time.perf_counter()
     while live:
         s = torch.as_tensor(normalizer(np.stack([obs[i] for i in live])))
         s_adv = s if attack is None else attack(victim, s)
         a_clean, a_adv, same = act_pair(victim, s, s_adv)
-        diff_sum += float((a_clean - a_adv).norm(dim=1).sum())
-        unchanged, steps = unchanged + int(same.sum()), steps + len(live)
+        tally.action_diff += float((a_clean - a_adv).norm(dim=1).sum())
+        tally.certified += int(certified(victim.transform, s, attack.eps).sum()) if certify else 0
+        tally.unchanged, tally.steps = tally.unchanged + int(same.sum()), tally.steps + len(live)
         still = []
         for j, i in enumerate(live):
             obs[i], r, terminated, truncated, _ = envs[i].step(a_adv[j].numpy())
@@ -149,11 +185,6 @@ def run_arm(victim: Victim, attack: Attack | None, envs: Sequence[gym.Env], norm
             if not (terminated or truncated or (max_steps is not None and lengths[i] >= max_steps)):
                 still.append(i)
         live = still
-    return ArmResult(attack=attack.name if attack is not None else NATURAL,
-                     threat=victim.threat if attack is not None else "none",
-                     eps=attack.eps if attack is not None else 0.0, seeds=list(seeds), returns=returns.tolist(),
-                     lengths=lengths.tolist(), action_diff=diff_sum / max(steps, 1),
-                     unchanged=unchanged / max(steps, 1), wall_s=time.perf_counter() - start)
 
 
 def accepted_options(cls: type) -> set[str]:
@@ -221,11 +252,14 @@ def deployed_transform(run: Path, agent: SAC, defense: str | None) -> Transform:
 
 
 def method_name(config: TrainConfig, defense: str | None) -> str:
-    """The paper's row label: SAC, SAC-TIRL-BDR, SAC-TIRL-VQ, SAC-TIRL-AED, ..."""
+    """The paper's row label: SAC, SAC-TIRL-BDR, SAC-TIRL-VQ, SAC-TIRL-AED, ...; SAC-SA, SAC-TIRL-VQ+SA with
+    the SA regularizer; SB3-SAC, SB3-SAC-TIRL-VQ, ... for models imported from Stable-Baselines3."""
+    base = "SAC" if config.origin == "tirl" else config.origin.upper()
     parts = [] if config.defense == "none" else [config.defense.upper()]
     if defense is not None:
         parts.append(defense.upper() if defense in ("aed", "vaed") else Path(defense).name)
-    return "SAC" if not parts else "SAC-TIRL-" + "+".join(parts)
+    sa = ["SA"] if config.sa_reg > 0 else []
+    return f"{base}-TIRL-" + "+".join(parts + sa) if parts else "-".join([base, *sa])
 
 
 def group_key(config: TrainConfig, defense: str | None) -> tuple:
@@ -266,8 +300,27 @@ class Subject:
     envs: list[gym.Env]
     seeds: list[int]
 
+    @classmethod
+    def open(cls, run: Path, loaded: "Loaded", episodes: int, seed: int) -> "Subject":
+        """Envs for up to WAVE episodes at once, reused: every arm resets them with the same seeds."""
+        agent, normalizer, config, transform = loaded
+        seeds = episode_seeds(episodes, seed)
+        envs = [make_env(config.env_id) for _ in seeds[:WAVE]]
+        return cls(Path(run), config.env_id, agent, transform, normalizer, envs, seeds)
+
+    def __enter__(self) -> "Subject":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for env in self.envs:
+            env.close()
+
     def victim(self, threat: str = "gray") -> Victim:
         return Victim(self.agent.actor, self.agent.critic, self.transform, threat=threat)
+
+    def natural(self, max_steps: int | None) -> ArmResult:
+        """The clean arm: the same episodes with no attack."""
+        return run_arm(self.victim(), None, self.envs, self.normalizer, self.seeds, max_steps)
 
 
 Loaded = tuple[SAC, Normalizer, TrainConfig, Transform]
@@ -284,19 +337,14 @@ def evaluate_run(run: Path, settings: EvalSettings, loaded: Loaded | None = None
                  log: Log | None = None) -> RunEvaluation:
     """The clean arm and every attack x threat arm of one run, each written to its JSON file."""
     run = Path(run)
-    agent, normalizer, config, transform = loaded if loaded is not None else load_run(run, settings.defense)
+    loaded = loaded if loaded is not None else load_run(run, settings.defense)
+    config = loaded[2]
     eps = settings.eps if settings.eps is not None else preset(config.env_id).attack_eps
-    seeds = episode_seeds(settings.episodes, settings.seed)
-    envs = [make_env(config.env_id) for _ in seeds]  # reused: every arm resets them with the same seeds
-    subject = Subject(run, config.env_id, agent, transform, normalizer, envs, seeds)
-    try:
-        natural = run_arm(subject.victim(), None, envs, normalizer, seeds, settings.max_steps)
+    with Subject.open(run, loaded, settings.episodes, settings.seed) as subject:
+        natural = subject.natural(settings.max_steps)
         save_arm(run, natural, settings, log)
         arms = [attacked_arm(subject, name, threat, eps, settings, log)
                 for name in settings.attacks for threat in settings.threats]
-    finally:
-        for env in envs:
-            env.close()
     return RunEvaluation(str(run), config.env_id, method_name(config, settings.defense),
                          group_key(config, settings.defense), natural, arms)
 
@@ -310,7 +358,6 @@ def attacked_arm(subject: Subject, name: str, threat: str, eps: float, settings:
     attack = make_attack(name, eps, **options)
     attack.prepare(victim, AttackContext(subject.env_id, subject.normalizer, cache_dir=subject.run / "attackers",
                                          seed=settings.seed, budget=settings.budget))
-    attack.reset(len(subject.seeds))
     arm = run_arm(victim, attack, subject.envs, subject.normalizer, subject.seeds, settings.max_steps)
     arm.attack, arm.options = name, {k: v for k, v in options.items() if k != "seed"}
     save_arm(subject.run, arm, settings, log)
@@ -321,9 +368,10 @@ def save_arm(run: Path, arm: ArmResult, settings: EvalSettings, log: Log | None)
     """Write one arm's JSON atomically (with the run and settings it came from) and report it."""
     path = eval_path(run, arm.attack, arm.threat, arm.eps, settings.defense, arm.options)
     write_json(path, {"run": str(run), "defense": settings.defense, "max_steps": settings.max_steps,
-                      **arm.to_json()})
+                      **arm.to_json(), "provenance": provenance()})
     if log is not None:
-        log(f"{run.name}: {arm.attack} {arm.threat} eps={arm.eps:g}: {arm.mean:.1f} +- {arm.std:.1f} "
+        certified = "" if arm.certified is None else f", certified {arm.certified:.1%} of steps"
+        log(f"{run.name}: {arm.attack} {arm.threat} eps={arm.eps:g}: {arm.mean:.1f} +- {arm.std:.1f}{certified} "
             f"({arm.wall_s:.1f} s) -> {path}")
 
 

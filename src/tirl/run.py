@@ -47,17 +47,29 @@ class TrainConfig:
     eval_episodes: int = 10
     checkpoint_every: int = 10_000
     replay_size: int = 1_000_000
+    sa_reg: float = 0.0  # kappa of the SA regularizer (SAC-SA, tirl.agent.sa); 0 is off
+    sa_eps: float | None = None  # its eps-ball radius (default with sa_reg > 0: the preset attack eps)
+    sa_steps: int = 5  # its PGD steps per update
+    sa_ramp: int | None = None  # steps to ramp the radius from 0 (default: a quarter of the post-warm-up steps)
+    origin: str = "tirl"  # "tirl", or "sb3-sac" / "sb3-td3" for a model imported by `tirl sb3 import`
     sac: SACConfig = field(default_factory=SACConfig)
 
     def resolved(self) -> "TrainConfig":
         """Fill unset values from the environment's paper preset."""
         p = preset(self.env_id)
-        return dataclasses.replace(
+        r = dataclasses.replace(
             self,
             bin_width=p.bin_width if self.bin_width is None else self.bin_width,
             codebook_size=p.codebook_size if self.codebook_size is None else self.codebook_size,
             steps=p.train_steps if self.steps is None else self.steps,
             warmup_steps=p.warmup_steps if self.warmup_steps is None else self.warmup_steps,
+        )
+        if not r.sa_reg > 0:
+            return r
+        return dataclasses.replace(
+            r,
+            sa_eps=p.attack_eps if r.sa_eps is None else r.sa_eps,
+            sa_ramp=max(r.steps - r.warmup_steps, 0) // 4 if r.sa_ramp is None else r.sa_ramp,
         )
 
     def to_json(self) -> dict[str, Any]:

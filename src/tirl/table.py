@@ -7,7 +7,7 @@ rule its Reacher rows (negative returns) follow.
 
 from __future__ import annotations
 
-from typing import Iterable, Mapping, Protocol, Sequence
+from typing import Callable, Iterable, Mapping, Protocol, Sequence
 
 Score = tuple[float, float]  # (mean, std) over runs
 
@@ -18,6 +18,9 @@ LABELS = {
     "min-q": "Min Q",
     "robust-sarsa": "RS",
     "pa-ad": "PA-AD",
+    "codeword": "Codeword",  # the adaptive attacks (beyond the paper)
+    "bin-flip": "Bin flip",
+    "random-search": "Random search",
     "average": "Average",
     "attack-average": "Attack avg",
     "worst": "Worst",
@@ -55,24 +58,31 @@ def digits_for(rows: Mapping[str, Mapping[str, Score]]) -> int:
     return 0 if means and max(means) >= 100 else 2
 
 
+def bold_cells(rows: Mapping[str, Mapping[str, Score]], columns: Sequence[str]) -> set[tuple[str, str]]:
+    """(method, column) of every score near its column's best."""
+    bold: set[tuple[str, str]] = set()
+    for column in columns:
+        methods = [m for m, cells in rows.items() if column in cells]
+        if methods:
+            flags = near_best([rows[m][column][0] for m in methods])
+            bold.update((m, column) for m, f in zip(methods, flags) if f)
+    return bold
+
+
 def markdown_table(rows: Mapping[str, Mapping[str, Score]], columns: Sequence[str] | None = None,
-                   digits: int | None = None) -> str:
+                   digits: int | None = None, fmt: Callable[[Score, int], str] = format_score,
+                   highlight: bool = True) -> str:
     """A markdown table of method -> column -> (mean, std), bolding scores near each column's best."""
     if columns is None:
         present = {c for cells in rows.values() for c in cells}
         columns = [c for c in ORDER if c in present] + sorted(present - set(ORDER))
     digits = digits_for(rows) if digits is None else digits
-    bold: dict[tuple[str, str], bool] = {}
-    for column in columns:
-        methods = [m for m, cells in rows.items() if column in cells]
-        if methods:
-            flags = near_best([rows[m][column][0] for m in methods])
-            bold.update({(m, column): f for m, f in zip(methods, flags)})
+    bold = bold_cells(rows, columns) if highlight else set()
     lines = ["| Method | " + " | ".join(LABELS.get(c, c) for c in columns) + " |",
              "|---|" + "---|" * len(columns)]
     for method, cells in rows.items():
-        text = [format_score(cells[c], digits) if c in cells else "–" for c in columns]
-        text = [f"**{t}**" if bold.get((method, c)) else t for t, c in zip(text, columns)]
+        text = [fmt(cells[c], digits) if c in cells else "–" for c in columns]
+        text = [f"**{t}**" if (method, c) in bold else t for t, c in zip(text, columns)]
         lines.append(f"| {method} | " + " | ".join(text) + " |")
     return "\n".join(lines)
 

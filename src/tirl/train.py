@@ -20,6 +20,7 @@ import torch
 from tqdm import tqdm
 
 from tirl.agent.replay import ReplayBuffer
+from tirl.agent.sa import SARegularizer, validate_settings
 from tirl.agent.sac import SAC
 from tirl.envs import make_env
 from tirl.errors import NonFiniteObservation, UsageError
@@ -41,6 +42,14 @@ def validate(config: TrainConfig) -> None:
         raise UsageError(f"--warmup must be >= 0, got {config.warmup_steps}")
     if config.norm_freeze not in ("warmup", "never") and not config.norm_freeze.isdigit():
         raise UsageError(f"--norm-freeze must be 'warmup', 'never' or a step number, got {config.norm_freeze!r}")
+    validate_settings(config.sa_reg, config.sa_eps, config.sa_steps, config.sa_ramp)
+
+
+def sa_regularizer(config: TrainConfig) -> SARegularizer | None:
+    """The run's SA regularizer (SAC-SA, TIRL + SA), None without --sa-reg; its ramp starts after warm-up."""
+    if config.sa_reg == 0:
+        return None
+    return SARegularizer(config.sa_reg, config.sa_eps, config.warmup_steps, config.sa_ramp, config.sa_steps)
 
 
 def freeze_step(config: TrainConfig) -> float:
@@ -82,15 +91,16 @@ class Trainer:
 
     def __init__(self, config: TrainConfig, run: RunDir, progress: bool = True):
         self.config, self.run, self.progress = config, run, progress
+        torch.manual_seed(config.seed)  # before build_agent: --seed sets the initial weights too
         self.agent, self.normalizer = build_agent(config)
         self.replay = ReplayBuffer(config.replay_size, self.agent.obs_dim, self.agent.act_dim)
         self.env = make_env(config.env_id, seed=config.seed)
         self.rng = np.random.default_rng(config.seed)
-        torch.manual_seed(config.seed)
         self.step, self.episodes = 0, 0
         self.recent_returns: deque[float] = deque(maxlen=10)
         self.best_eval = -math.inf
         self.writer = None
+        self.sa = sa_regularizer(config)
 
     def state(self) -> dict[str, Any]:
         return {**agent_state(self.agent, self.normalizer),
@@ -169,7 +179,8 @@ class Trainer:
         if self.step == self.config.warmup_steps or (self.step == 1 and self.config.warmup_steps == 0):
             transform.initialize(self.normalize(self.replay.states())[0])
         s, a, r, s2, term = self.sample()
-        metrics = self.agent.update(s, a, r, s2, term)
+        regularizer = None if self.sa is None else self.sa.at(self.agent.actor, transform, self.step)
+        metrics = self.agent.update(s, a, r, s2, term, regularizer)
         metrics.update(transform.learn(s[0]))
         return metrics
 
@@ -214,6 +225,8 @@ def resume(path: Path, steps: int | None = None, progress: bool = True) -> Train
     """Continue the run in path from its newest checkpoint (optionally to a new step budget)."""
     run = RunDir(path)
     config = run.config()
+    if config.origin != "tirl":
+        raise UsageError(f"{path} holds a model imported from {config.origin}; tirl cannot continue its training")
     if steps is not None:
         config = dataclasses.replace(config, steps=steps)
         validate(config)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import Callable
 
 import torch
 from torch import nn
@@ -58,8 +59,13 @@ class SAC(nn.Module):
         return self.actor.deterministic(x) if deterministic else self.actor.sample(x)[0]
 
     def update(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor,
-               terminated: torch.Tensor) -> dict[str, torch.Tensor]:
-        """One gradient step on a batch of shape (E, B, .); returns detached losses (no sync)."""
+               terminated: torch.Tensor,
+               actor_regularizer: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+        """One gradient step on a batch of shape (E, B, .); returns detached losses (no sync).
+
+        actor_regularizer(s), if given, is an extra actor loss on the batch states (summed over
+        members), e.g. the SA regularizer of `tirl.agent.sa`; it joins the same fused backward.
+        """
         alpha = self.log_alpha.exp().detach()[:, None]
         with torch.no_grad():
             a2, logp2 = self.actor.sample(self.policy_input(s2))
@@ -74,6 +80,11 @@ class SAC(nn.Module):
         alpha_loss = -(self.log_alpha[:, None] * (logp.detach() + self.target_entropy)).mean(-1).sum()
 
         loss = critic_loss + actor_loss + alpha_loss
+        extra = {}
+        if actor_regularizer is not None:
+            reg_loss = actor_regularizer(s)
+            loss = loss + reg_loss
+            extra["loss/actor_reg"] = reg_loss.detach() / self.ensemble
         transform_loss = self.transform.loss(s)
         if transform_loss is not None:
             loss = loss + transform_loss
@@ -89,4 +100,5 @@ class SAC(nn.Module):
             "loss/alpha": alpha_loss.detach() / self.ensemble,
             "alpha": alpha.mean(),
             "q/mean": q.detach().mean(),
+            **extra,
         }

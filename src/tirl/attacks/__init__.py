@@ -17,7 +17,13 @@ PAPER_ATTACKS = {
     "robust-sarsa": "tirl.attacks.robust_sarsa:RobustSarsa",
     "pa-ad": "tirl.attacks.paad:PAAD",
 }
-ATTACKS = dict(PAPER_ATTACKS)
+# Beyond the paper: gradient-free searches through the agent's own T (white-box by nature).
+ADAPTIVE_ATTACKS = {
+    "codeword": "tirl.attacks.codeword:CodewordAttack",
+    "bin-flip": "tirl.attacks.bin_flip:BinFlip",
+    "random-search": "tirl.attacks.random_search:RandomSearch",
+}
+ATTACKS = {**PAPER_ATTACKS, **ADAPTIVE_ATTACKS}
 
 
 def attack_class(name: str) -> type[Attack]:
@@ -32,5 +38,5 @@ def make_attack(name: str, eps: float, **options) -> Attack:
     return attack_class(name)(eps, **options)
 
 
-__all__ = ["ATTACKS", "PAPER_ATTACKS", "Attack", "AttackContext", "BudgetViolation", "Victim", "attack_class",
-           "check_budget", "make_attack", "project"]
+__all__ = ["ADAPTIVE_ATTACKS", "ATTACKS", "PAPER_ATTACKS", "Attack", "AttackContext", "BudgetViolation", "Victim",
+           "attack_class", "check_budget", "make_attack", "project"]

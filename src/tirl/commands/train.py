@@ -26,6 +26,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--warmup", type=int, help="uniform-random steps before updates (default: preset)")
     p.add_argument("--norm-freeze", default="warmup",
                    help="when normalizer statistics stop updating: 'warmup' (end of warm-up), a step, or 'never'")
+    p.add_argument("--sa-reg", type=float, default=0.0, metavar="KAPPA",
+                   help="SA regularizer weight kappa (SAC-SA; with --defense bdr/vq: TIRL + SA); 0 is off")
+    p.add_argument("--sa-eps", type=float, help="SA regularizer eps-ball radius (default: the preset attack eps)")
+    p.add_argument("--sa-steps", type=int, default=5, help="PGD steps per update for the SA regularizer")
+    p.add_argument("--sa-ramp", type=int, help="steps to ramp the SA radius from 0 after warm-up "
+                                                "(default: a quarter of the post-warm-up steps)")
     p.add_argument("--eval-every", type=int, default=10_000)
     p.add_argument("--checkpoint-every", type=int, default=10_000)
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
@@ -53,8 +59,10 @@ def cmd_train(args: argparse.Namespace) -> int:
                              codebook_size=args.codebook_size, bdr_mode=args.bdr_mode, vq_mode=args.vq_mode,
                              steps=args.steps, seed=args.seed, warmup_steps=args.warmup,
                              norm_freeze=str(args.norm_freeze), eval_every=args.eval_every,
-                             checkpoint_every=args.checkpoint_every)
-        out = args.out or Path("runs") / f"{args.env}-{args.defense}-s{args.seed}"
+                             checkpoint_every=args.checkpoint_every, sa_reg=args.sa_reg, sa_eps=args.sa_eps,
+                             sa_steps=args.sa_steps, sa_ramp=args.sa_ramp)
+        sa = "-sa" if args.sa_reg else ""
+        out = args.out or Path("runs") / f"{args.env}-{args.defense}{sa}-s{args.seed}"
         trainer = training.start(config, out, progress=not args.no_progress)
     summary = trainer.train()
     print(json.dumps({"run": str(trainer.run.path), **summary}))

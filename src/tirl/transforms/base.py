@@ -36,5 +36,7 @@ class Identity(Transform):
 
 
 def straight_through(s: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-    """Value q, gradient of the identity w.r.t. s (Bengio et al. 2013; BPDA in the white-box attacks)."""
-    return s + (q - s).detach()
+    """Value exactly q, gradient of the identity w.r.t. s (Bengio et al. 2013; BPDA in the white-box attacks).
+
+    s - s.detach() is exactly 0, so the value is bit-for-bit the codeword or bin centre."""
+    return q.detach() + (s - s.detach())

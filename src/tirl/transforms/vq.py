@@ -6,7 +6,11 @@ The codebook C (K x D, D = the full state dimension) is learned online, concurre
   capped so the codebook keeps tracking the changing state distribution), and dead-codeword
   restarts onto the batch states it quantizes worst.
 - `official`: the authors' variant: N(0, 1) init and Adam steps on MSE(c_idx(s), s) (`loss`).
-The nearest-neighbour search is exact and chunked over K, so no B x K matrix is ever held at once.
+The nearest-neighbour search is exact: brute force chunked over K for small codebooks, and for large
+k-means codebooks (K >= index_min) a Voronoi-cell index (`vq_index.CodebookIndex`) that the k-means
+steps keep in step row by row; any other change to the codebook (initialize, load_state_dict, an
+in-place edit) is noticed through the tensor's version counter and rebuilds the index lazily, as
+does a 4x growth of distinct codewords (the cells are sized for them).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from torch import nn
 
 from tirl.errors import UsageError
 from tirl.transforms.base import Transform, straight_through
+from tirl.transforms.vq_index import CodebookIndex, brute_force_nearest
 
 VQ_MODES = ("kmeans", "official")
 
@@ -28,7 +33,7 @@ class VQ(Transform):
     name = "vq"
 
     def __init__(self, codebook_size: int, dim: int, mode: str = "kmeans", *, count_cap: float = 1000.0,
-                 restart_every: int = 200, chunk_elems: int = 1 << 22, seed: int = 0):
+                 restart_every: int = 200, chunk_elems: int = 1 << 22, index_min: int = 50_000, seed: int = 0):
         super().__init__()
         if codebook_size < 1:
             raise UsageError(f"VQ codebook size K must be >= 1, got {codebook_size}")
@@ -36,6 +41,12 @@ class VQ(Transform):
             raise UsageError(f"unknown VQ mode {mode!r}; valid: {', '.join(VQ_MODES)}")
         self.K, self.dim, self.mode = int(codebook_size), int(dim), mode
         self.count_cap, self.restart_every, self.chunk_elems = count_cap, restart_every, chunk_elems
+        self.index_min = index_min
+        self._index: CodebookIndex | None = None
+        self._index_version = -1  # codebook._version the index reflects
+        self._memo: tuple[torch.Tensor, int, torch.Tensor] | None = None  # last (x, codebook version, idx)
+        self._usage_sums = (0.0, 0, 0.0)  # sum(u log u), used codewords, sum(u): O(batch) usage statistics
+        self._usage_version = -1  # usage._version the sums reflect
         self._gen = torch.Generator().manual_seed(seed)
         if mode == "official":
             self.codebook = nn.Parameter(torch.randn(self.K, dim, generator=self._gen))
@@ -47,21 +58,39 @@ class VQ(Transform):
         self.register_buffer("initialized", torch.tensor(mode == "official"))
 
     def nearest(self, x: torch.Tensor) -> torch.Tensor:
-        """Exact index of the nearest codeword for each row of x (N x D), chunked over K."""
+        """Exact index of the nearest codeword for each row of x (N x D).
+
+        A repeated query on an unchanged codebook (the actor's batch, then `learn` on it) is answered
+        from the last result.
+        """
         x = x.detach().reshape(-1, self.dim)
-        codebook = self.codebook.detach()
-        norms = (codebook * codebook).sum(1)
-        chunk = max(1, self.chunk_elems // max(x.shape[0], 1))
-        best_d = torch.full((x.shape[0],), math.inf, dtype=x.dtype)
-        best_i = torch.zeros(x.shape[0], dtype=torch.long)
-        for start in range(0, self.K, chunk):
-            # ||x - c||^2 - ||x||^2 = ||c||^2 - 2 x.c ; the row constant ||x||^2 does not change argmin
-            d = torch.addmm(norms[start:start + chunk], x, codebook[start:start + chunk].T, alpha=-2.0)
-            d_min, i_min = d.min(1)
-            better = d_min < best_d
-            best_d = torch.where(better, d_min, best_d)
-            best_i = torch.where(better, i_min + start, best_i)
-        return best_i
+        memo = self._memo
+        if (memo is not None and memo[1] == self.codebook._version and memo[0].shape == x.shape
+                and torch.equal(memo[0], x)):
+            return memo[2]
+        if self.mode == "kmeans" and self.K >= self.index_min:
+            idx = self._synced_index().search(x)
+        else:
+            idx = brute_force_nearest(x, self.codebook.detach(), self.chunk_elems)
+        self._memo = (x.clone(), self.codebook._version, idx)
+        return idx
+
+    def _synced_index(self) -> CodebookIndex:
+        """The search index, rebuilt if the codebook changed other than through `_write_rows`, or when
+        duplicates drifting apart have outgrown its cells."""
+        if self._index is None or self._index_version != self.codebook._version or self._index.outgrown():
+            self._index = CodebookIndex(self.codebook.detach())
+            self._index_version = self.codebook._version
+        return self._index
+
+    def _write_rows(self, ids: torch.Tensor, rows: torch.Tensor) -> None:
+        """codebook[ids] = rows (ids distinct), re-filing those rows in the index if it was in step."""
+        in_step = self._index is not None and self._index_version == self.codebook._version
+        moved = (self.codebook[ids] != rows).any(1)  # a codeword on its batch mean already stays put
+        self.codebook[ids] = rows
+        if in_step:
+            self._index.update(ids[moved], rows[moved])  # (re-filing an unmoved copy would unchain it)
+            self._index_version = self.codebook._version
 
     def quantize(self, s: torch.Tensor) -> torch.Tensor:
         """The nearest codeword of each state (no gradient)."""
@@ -81,7 +110,7 @@ class VQ(Transform):
             pick = torch.randint(s.shape[0], (self.K,), generator=self._gen)
         self.codebook.copy_(s[pick])
         self.counts.fill_(1.0)
-        self.usage.zero_()
+        self._reset_usage()
         self.initialized.fill_(True)
 
     def loss(self, s: torch.Tensor) -> torch.Tensor | None:
@@ -97,7 +126,7 @@ class VQ(Transform):
         s = s.detach().reshape(-1, self.dim)
         idx = self.nearest(s)
         err = ((self.codebook[idx] - s) ** 2).sum(1)
-        self.usage.index_add_(0, idx, torch.ones_like(err))
+        self._count_usage(idx)
         self.steps += 1
         if self.mode == "kmeans":
             self._kmeans_step(s, idx)
@@ -112,7 +141,8 @@ class VQ(Transform):
         counts = torch.clamp(self.counts[codes] + n, max=self.count_cap)
         self.counts[codes] = counts
         rate = (n / counts)[:, None]
-        self.codebook[codes] += rate * (means - self.codebook[codes])
+        old = self.codebook[codes]
+        self._write_rows(codes, old + rate * (means - old))
 
     def _restart_dead(self, s: torch.Tensor, err: torch.Tensor) -> None:
         """Move codewords unused since the last check onto the worst-quantized batch states."""
@@ -121,18 +151,42 @@ class VQ(Transform):
         if m > 0:
             dead = dead[torch.randperm(dead.shape[0], generator=self._gen)[:m]]
             worst = torch.topk(err, m).indices
-            self.codebook[dead] = s[worst]
+            self._write_rows(dead, s[worst])
             self.counts[dead] = 1.0
+        self._reset_usage()
+
+    def _reset_usage(self) -> None:
         self.usage.zero_()
+        self._usage_sums, self._usage_version = (0.0, 0, 0.0), self.usage._version
+
+    def _count_usage(self, idx: torch.Tensor) -> None:
+        """usage[idx] += 1, updating the sums behind `usage_stats` for the touched codewords only."""
+        codes, n = torch.unique(idx, return_counts=True)
+        n = n.to(self.usage.dtype)
+        old = self.usage[codes]
+        in_step = self._usage_version == self.usage._version
+        self.usage.index_add_(0, codes, n)
+        if in_step:
+            new = old + n
+            ulogu, used, total = self._usage_sums
+            self._usage_sums = (ulogu + float((torch.xlogy(new, new) - torch.xlogy(old, old)).sum()),
+                                used + int((old == 0).sum()), total + float(n.sum()))
+            self._usage_version = self.usage._version
 
     def usage_stats(self) -> dict[str, float]:
-        """Perplexity and active fraction of codeword usage since the last restart check."""
-        total = self.usage.sum()
+        """Perplexity and active fraction of codeword usage since the last restart check.
+
+        From running sums (O(batch) per step, not O(K)); recomputed over K if usage changed otherwise.
+        """
+        if self._usage_version != self.usage._version:
+            u = self.usage.double()
+            self._usage_sums = (float(torch.xlogy(u, u).sum()), int((u > 0).sum()), float(u.sum()))
+            self._usage_version = self.usage._version
+        ulogu, used, total = self._usage_sums
         if total <= 0:
             return {"vq/perplexity": 0.0, "vq/active_fraction": 0.0}
-        p = self.usage / total
-        entropy = -(p[p > 0] * p[p > 0].log()).sum()
-        return {"vq/perplexity": float(entropy.exp()), "vq/active_fraction": float((self.usage > 0).float().mean())}
+        entropy = math.log(total) - ulogu / total  # -sum p log p with p = u / total
+        return {"vq/perplexity": math.exp(entropy), "vq/active_fraction": used / self.K}
 
     def extra_repr(self) -> str:
         return f"K={self.K}, dim={self.dim}, mode={self.mode}"

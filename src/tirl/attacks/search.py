@@ -1,0 +1,62 @@
+"""Search attacks: score candidate states on the real pipeline and keep each row's most harmful one.
+
+The adaptive attacks (codeword, bin-flip, random-search) need no gradient: every candidate s~ is
+scored through `Victim.act`, i.e. through the agent's own T, whatever the threat model, so they
+are white-box by nature and gradient masking by T cannot fool them. Objectives (lower is more
+harmful): "min-q" = min(Q_1, Q_2)(s, tanh(mu(T(s~)))) at the clean s, as Min Q; "action" =
+-||a(s~) - a(s)||_2, the action change.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from tirl.attacks.base import Attack, Victim
+from tirl.errors import UsageError
+from tirl.transforms import Transform
+
+OBJECTIVES = ("min-q", "action")
+
+
+class SearchAttack(Attack):
+    """Base of the gradient-free attacks: an objective and batched scoring of candidates."""
+
+    def __init__(self, eps: float, objective: str = "min-q"):
+        super().__init__(eps)
+        if objective not in OBJECTIVES:
+            raise UsageError(f"unknown {self.name} objective {objective!r}; valid: {', '.join(OBJECTIVES)}")
+        self.objective = objective
+
+    @torch.no_grad()
+    def score(self, victim: Victim, s: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """Harm of candidate states x (B, M, D) for clean states s (B, D): (B, M), lower is more harmful."""
+        batch, m, dim = x.shape
+        return self.harm(victim, s, victim.act(x.reshape(-1, dim)).reshape(batch, m, -1))
+
+    @torch.no_grad()
+    def harm(self, victim: Victim, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """Harm of actions a (B, M, A) taken in the clean states s (B, D): (B, M)."""
+        batch, m, act_dim = a.shape
+        a = a.reshape(-1, act_dim)
+        if self.objective == "min-q":
+            return victim.q(s.repeat_interleave(m, 0), a).min(0).values.reshape(batch, m)
+        return -(a - victim.act(s).repeat_interleave(m, 0)).norm(dim=1).reshape(batch, m)
+
+    @torch.no_grad()
+    def pick(self, victim: Victim, s: torch.Tensor, x: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+        """Each row's most harmful allowed candidate (B, D); rows with none allowed keep s."""
+        scores = torch.full(allowed.shape, torch.inf, dtype=s.dtype)
+        rows = allowed.any(1)
+        if rows.any():
+            scores[rows] = torch.where(allowed[rows], self.score(victim, s[rows], x[rows]), torch.inf)
+        best = scores.argmin(1)
+        chosen = x[torch.arange(x.shape[0]), best]
+        return torch.where(rows[:, None], chosen, s)
+
+
+def require(victim: Victim, kind: type[Transform], attack: str) -> Transform:
+    """The victim's T if it is of the kind the attack searches, else a usage error."""
+    if not isinstance(victim.transform, kind):
+        raise UsageError(f"the {attack} attack needs an agent with T = {kind.name}, "
+                         f"this one has T = {victim.transform.name}")
+    return victim.transform

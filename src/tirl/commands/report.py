@@ -1,0 +1,34 @@
+"""`tirl report`: the paper's tables (md or LaTeX), the cost table and plots, from the results database."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+FORMATS = ("md", "latex")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="paper-style tables, cost table and plots from the results database")
+    p.add_argument("--db", type=Path, default=Path("tirl.db"), help="results database (default: ./tirl.db)")
+    p.add_argument("--env", action="append", help="only this environment (repeatable; default: all)")
+    p.add_argument("--format", default="md", help="md or latex")
+    p.add_argument("--out", type=Path, help="also write report.md / report.tex and PNG plots into this directory")
+    p.set_defaults(func=cmd_report)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from tirl.errors import UsageError
+    from tirl.experiments.store import open_existing
+    from tirl.report import load_results, render, write_report
+
+    if args.format not in FORMATS:
+        raise UsageError(f"unknown --format {args.format!r}; valid: {', '.join(FORMATS)}")
+    results = load_results(open_existing(args.db), args.env)
+    text = render(results, args.format)
+    if args.out is not None:
+        for path in write_report(results, text, args.format, args.out):
+            print(f"wrote {path}", file=sys.stderr)
+    print(text)
+    return 0

@@ -1,0 +1,365 @@
+"""Experiment grids: a YAML file expands into training jobs and the evaluation jobs that depend on them.
+
+    name: tiny                        # optional; default: the file name
+    envs: [InvertedPendulum-v5]
+    defenses:                         # defense -> hyperparameters (a list is swept; omitted: preset)
+      none: {}
+      bdr: {bin_width: [0.05, 0.1]}
+      vq: {codebook_size: 1000}
+    seeds: [0, 1]
+    train: {steps: 300, warmup_steps: 100}     # TrainConfig keys (null: the env preset)
+    evaluate:
+      attacks: [random, action-diff]
+      eps: [0.3]                      # or {env: [...]}; omitted: each env's preset eps
+      threats: [gray, white]
+      episodes: 50
+      max_steps: null                 # cap on episode length
+      options: {steps: 10}            # PGD options
+    threads: 1                        # torch threads per job
+
+Every training job is identified by the hash of its resolved TrainConfig, so the same cell in two
+grids is one run. An evaluation job is (run, attack) over every threat x eps cell; the clean
+("natural") arm is a job of its own. `run_grid` schedules jobs on a backend as their dependencies
+finish; jobs already done in the database are skipped, so re-running a grid resumes it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+from tirl.errors import UsageError
+from tirl.experiments.store import DONE, FAILED, Store, canonical, claim_live
+from tirl.presets import PRESETS, preset
+
+NATURAL = "natural"
+DEFENSE_PARAMS = {"none": (), "bdr": ("bin_width", "bdr_mode"), "vq": ("codebook_size", "vq_mode")}
+TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "evaluate", "threads")
+FIXED_TRAIN_KEYS = ("env_id", "defense", "seed")  # set by the grid's axes, not by `train:`
+EVAL_KEYS = ("attacks", "eps", "threats", "episodes", "max_steps", "seed", "options", "budget")
+PGD_OPTIONS = ("steps", "step_size", "restarts", "keep_best", "pre_squash", "random_start")
+THREATS = ("gray", "white")
+DEFAULT_EVAL = {"attacks": ["random", "action-diff", "min-q", "robust-sarsa", "pa-ad"], "eps": None,
+                "threats": ["gray"], "episodes": 50, "max_steps": None, "seed": 12_345, "options": {},
+                "budget": 1.0}
+Log = Callable[[str], None]
+
+
+@dataclass
+class TrainJob:
+    """Train one run (resuming its checkpoint if there is one)."""
+
+    hash: str
+    config: dict[str, Any]  # the resolved TrainConfig as JSON
+    run_dir: str
+    threads: int = 1
+    deps: tuple[str, ...] = ()
+
+    @property
+    def label(self) -> str:
+        c = self.config
+        params = " ".join(f"{k}={c[k]}" for k in DEFENSE_PARAMS[c["defense"]])
+        return f"train {c['env_id']} {c['defense']}{' ' + params if params else ''} seed={c['seed']}"
+
+
+@dataclass
+class EvalJob:
+    """Evaluate one run under one attack at every (threat, eps) cell; natural is its own job."""
+
+    hash: str
+    run: str  # the training job's hash
+    run_dir: str
+    attack: str
+    cells: tuple[tuple[str, float], ...]
+    episodes: int
+    options: str  # canonical JSON of the settings that key a cell besides attack, eps, threat, episodes
+    threads: int = 1
+    deps: tuple[str, ...] = ()
+
+    @property
+    def settings(self) -> dict[str, Any]:
+        return json.loads(self.options)
+
+    @property
+    def label(self) -> str:
+        cells = ", ".join(f"{t} eps={e:g}" for t, e in self.cells)
+        return f"eval {Path(self.run_dir).name} {self.attack} ({cells})"
+
+
+@dataclass
+class Plan:
+    """A grid expanded: its name, and its jobs in dependency order."""
+
+    name: str
+    train: list[TrainJob] = field(default_factory=list)
+    evaluate: list[EvalJob] = field(default_factory=list)
+
+    @property
+    def jobs(self) -> list[TrainJob | EvalJob]:
+        return [*self.train, *self.evaluate]
+
+
+def digest(obj: Any) -> str:
+    """A stable 16-hex-digit hash of a JSON-able object."""
+    return hashlib.sha256(canonical(obj).encode()).hexdigest()[:16]
+
+
+def load(path: Path) -> dict[str, Any]:
+    """The grid file's mapping, or one UsageError line for a file that is missing or not YAML."""
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except FileNotFoundError:
+        raise UsageError(f"no grid file {path}") from None
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise UsageError(f"{path}: not valid YAML{where}") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"{path}: a grid is a mapping with keys {', '.join(TOP_KEYS)}")
+    return data
+
+
+def check_keys(where: str, given: dict, valid: tuple[str, ...] | list[str]) -> None:
+    """One line naming the first unknown key and the valid ones."""
+    if not isinstance(given, dict):
+        raise UsageError(f"{where} must be a mapping with keys from: {', '.join(valid)}")
+    for key in given:
+        if key not in valid:
+            raise UsageError(f"unknown key {key!r} in {where}; valid: {', '.join(valid)}")
+
+
+def as_list(where: str, value: Any, kind: type | tuple[type, ...]) -> list:
+    """A scalar or list of `kind` values as a non-empty list."""
+    values = value if isinstance(value, list) else [value]
+    if not values or any(isinstance(v, bool) or not isinstance(v, kind) for v in values):
+        names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
+        raise UsageError(f"{where} must be a {names} or a non-empty list of them, got {value!r}")
+    return values
+
+
+def train_keys() -> list[str]:
+    from tirl.run import TrainConfig
+
+    return [f.name for f in dataclasses.fields(TrainConfig) if f.name not in FIXED_TRAIN_KEYS]
+
+
+def expand(path: Path, root: Path) -> Plan:
+    """The grid file at path as jobs; run directories go under root/<grid name>/."""
+    grid = load(path)
+    where = str(path)
+    check_keys(where, grid, TOP_KEYS)
+    for key in ("envs", "defenses", "seeds"):
+        if key not in grid:
+            raise UsageError(f"{where}: missing key {key!r}")
+    name = grid.get("name", Path(path).stem)
+    envs = as_list(f"{where}: envs", grid["envs"], str)
+    for env in envs:
+        if env not in PRESETS:
+            raise UsageError(f"{where}: unknown environment {env!r} in envs; valid: {', '.join(PRESETS)}")
+    seeds = as_list(f"{where}: seeds", grid["seeds"], int)
+    threads = as_list(f"{where}: threads", grid.get("threads", 1), int)[0]
+    base = dict(grid.get("train") or {})
+    check_keys(f"{where}: train", base, train_keys())
+    settings = eval_settings(where, grid.get("evaluate") or {})
+    plan = Plan(str(name))
+    for env, (defense, params) in itertools.product(envs, defense_cells(where, grid["defenses"])):
+        for seed in seeds:
+            job = train_job(where, {**base, **params, "env_id": env, "defense": defense, "seed": seed},
+                            Path(root) / str(name), threads)
+            plan.train.append(job)
+            plan.evaluate += eval_jobs(job, settings, eps_for(where, settings["eps"], env), threads)
+    return dedupe(plan)
+
+
+def defense_cells(where: str, defenses: Any) -> list[tuple[str, dict[str, Any]]]:
+    """(defense, hyperparameters) for every point of each defense's sweep, in file order."""
+    check_keys(f"{where}: defenses", defenses, tuple(DEFENSE_PARAMS))
+    cells = []
+    for defense, params in defenses.items():
+        params = params or {}
+        check_keys(f"{where}: defenses.{defense}", params, DEFENSE_PARAMS[defense])
+        axes = {k: v if isinstance(v, list) else [v] for k, v in params.items()}
+        for values in itertools.product(*axes.values()):
+            cells.append((defense, dict(zip(axes, values))))
+    return cells
+
+
+def train_job(where: str, values: dict[str, Any], root: Path, threads: int) -> TrainJob:
+    """The training job for one cell: its config resolved from the env preset and hashed."""
+    from tirl.run import TrainConfig
+    from tirl.train import validate
+
+    d = TrainConfig(env_id=values["env_id"]).to_json()
+    sac = values.pop("sac", None) or {}
+    d.update(values)
+    try:
+        d["sac"].update(sac)
+        config = TrainConfig.from_json(d).resolved()
+        validate(config)
+    except (TypeError, ValueError, AttributeError) as e:
+        raise UsageError(f"{where}: bad training setting ({e})") from None
+    except UsageError as e:
+        raise UsageError(f"{where}: {e}") from None
+    d = config.to_json()
+    h = digest(d)
+    return TrainJob(h, d, str((root / f"{config.env_id}-{config.defense}-s{config.seed}-{h[:8]}").absolute()),
+                    threads)
+
+
+def eval_settings(where: str, given: dict[str, Any]) -> dict[str, Any]:
+    """The `evaluate:` section checked and completed with defaults."""
+    from tirl.attacks import ATTACKS
+
+    check_keys(f"{where}: evaluate", given, EVAL_KEYS)
+    s = {**DEFAULT_EVAL, **given}
+    s["attacks"] = as_list(f"{where}: evaluate.attacks", s["attacks"], str)
+    for attack in s["attacks"]:
+        if attack not in ATTACKS:
+            raise UsageError(f"{where}: unknown attack {attack!r} in evaluate.attacks; valid: {', '.join(ATTACKS)}")
+    s["threats"] = as_list(f"{where}: evaluate.threats", s["threats"], str)
+    for threat in s["threats"]:
+        if threat not in THREATS:
+            raise UsageError(f"{where}: unknown threat {threat!r} in evaluate.threats; valid: {', '.join(THREATS)}")
+    s["episodes"] = as_list(f"{where}: evaluate.episodes", s["episodes"], int)[0]
+    if s["episodes"] < 1:
+        raise UsageError(f"{where}: evaluate.episodes must be >= 1, got {s['episodes']}")
+    if s["max_steps"] is not None and as_list(f"{where}: evaluate.max_steps", s["max_steps"], int)[0] < 1:
+        raise UsageError(f"{where}: evaluate.max_steps must be >= 1, got {s['max_steps']}")
+    as_list(f"{where}: evaluate.seed", s["seed"], int)
+    if not as_list(f"{where}: evaluate.budget", s["budget"], (int, float))[0] > 0:
+        raise UsageError(f"{where}: evaluate.budget must be > 0, got {s['budget']}")
+    check_keys(f"{where}: evaluate.options", s["options"], PGD_OPTIONS)
+    return s
+
+
+def eps_for(where: str, eps: Any, env: str) -> list[float]:
+    """The eps list for env: the grid's list, its entry for env, or the env preset's attack eps."""
+    if isinstance(eps, dict):
+        check_keys(f"{where}: evaluate.eps", eps, list(PRESETS))
+        eps = eps.get(env)
+    if eps is None:
+        return [preset(env).attack_eps]
+    values = as_list(f"{where}: evaluate.eps", eps, (int, float))
+    if any(not 0 <= v < float("inf") for v in values):
+        raise UsageError(f"{where}: evaluate.eps must be finite numbers >= 0, got {eps!r}")
+    return [float(v) for v in values]
+
+
+def eval_jobs(run: TrainJob, s: dict[str, Any], eps: list[float], threads: int) -> list[EvalJob]:
+    """The natural job and one job per attack (over threats x eps) for a training job."""
+    options = canonical({"seed": s["seed"], "max_steps": s["max_steps"], "budget": float(s["budget"]),
+                         "attack_options": s["options"]})
+    cells = {NATURAL: (("none", 0.0),)}
+    cells.update({attack: tuple((t, e) for t in s["threats"] for e in eps) for attack in s["attacks"]})
+    jobs = []
+    for attack, attack_cells in cells.items():
+        h = digest({"run": run.hash, "attack": attack, "cells": attack_cells, "episodes": s["episodes"],
+                    "options": options})
+        jobs.append(EvalJob(h, run.hash, run.run_dir, attack, attack_cells, s["episodes"], options, threads,
+                            (run.hash,)))
+    return jobs
+
+
+def dedupe(plan: Plan) -> Plan:
+    """Drop repeated jobs (a cell listed twice is one job)."""
+    plan.train = list({j.hash: j for j in plan.train}.values())
+    plan.evaluate = list({j.hash: j for j in plan.evaluate}.values())
+    return plan
+
+
+def register(plan: Plan, store: Store) -> None:
+    """Record every job in the database (known ones keep their state and run directory)."""
+    dirs = {}
+    for job in plan.train:
+        c = job.config
+        params = {k: c[k] for k in DEFENSE_PARAMS[c["defense"]]}
+        job.run_dir = store.register_run({"hash": job.hash, "env": c["env_id"], "defense": c["defense"],
+                                          "params": json.dumps(params, sort_keys=True), "seed": c["seed"],
+                                          "config": canonical(c), "run_dir": job.run_dir})
+        dirs[job.hash] = job.run_dir
+    for job in plan.evaluate:
+        job.run_dir = dirs[job.run]
+        store.register_eval_job(job.hash, job.run, job.attack)
+
+
+def job_states(store: Store) -> dict[str, dict[str, Any]]:
+    """hash -> runs or eval_jobs row, for every job in the database."""
+    return {row["hash"]: row for row in [*store.runs(), *store.eval_jobs()]}
+
+
+def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
+    """Run every job not yet done, each once its dependencies are; returns counts by outcome."""
+    register(plan, store)
+    states = job_states(store)
+    finished = {h for h, row in states.items() if row["status"] == "done"}
+    todo = {j.hash: j for j in plan.jobs if j.hash not in finished}
+    counts = {"skipped": len(plan.jobs) - len(todo), "done": 0, "failed": 0, "blocked": 0}
+    failed: set[str] = set()
+    flying: dict[Any, TrainJob | EvalJob] = {}
+    retry_at: dict[str, float] = {}
+    while todo or flying:
+        now = time.monotonic()
+        for h, job in list(todo.items()):
+            if any(d in failed for d in job.deps):
+                del todo[h]
+                counts["blocked"] += 1
+            elif all(d in finished for d in job.deps) and retry_at.get(h, 0.0) <= now:
+                flying[backend.submit(job, str(store.path))] = todo.pop(h)
+        if not flying:
+            time.sleep(0.5)
+            continue
+        for handle, (outcome, message) in backend.wait(list(flying), timeout=1.0):
+            job = flying.pop(handle)
+            if outcome == DONE:
+                finished.add(job.hash)
+                counts["done"] += 1
+                log(f"{job.label}: done{message}")
+            elif outcome == FAILED:
+                failed.add(job.hash)
+                counts["failed"] += 1
+                log(f"{job.label}: FAILED: {message}")
+            else:  # busy: another live process holds it; look again shortly
+                todo[job.hash], retry_at[job.hash] = job, time.monotonic() + 1.0
+    return counts
+
+
+def job_status(row: dict[str, Any] | None, now: float) -> str:
+    """pending, running, done or failed; a 'running' claim of a dead process reads 'running (stale)'."""
+    if row is None:
+        return "pending"
+    if row["status"] == "running" and not claim_live(row["owner"], row["heartbeat"], now):
+        return "running (stale: its process is gone; the next run redoes it)"
+    return row["status"]
+
+
+def status_lines(plan: Plan, store: Store | None) -> list[str]:
+    """Counts per job kind and status, stored cells, then every job that is not done with its state."""
+    states = job_states(store) if store is not None else {}
+    stored = {(r["run"], r["attack"], r["eps"], r["threat"], r["episodes"], r["options"])
+              for r in (store.evaluations() if store is not None else [])}
+    now = time.time()
+    lines = [f"grid {plan.name}: {len(plan.train)} training jobs, {len(plan.evaluate)} evaluation jobs"]
+    details = []
+    for kind, jobs in (("training", plan.train), ("evaluation", plan.evaluate)):
+        counts = dict.fromkeys(("done", "running", "failed", "pending"), 0)
+        for job in jobs:
+            state = job_status(states.get(job.hash), now)
+            counts[state.split()[0]] += 1
+            if state != "done":
+                row = states.get(job.hash) or {}
+                extra = f": {row['error']}" if state == "failed" else (
+                    f" (owner {row['owner']})" if state == "running" else "")
+                details.append(f"{state.split()[0]:8} {job.label}{extra}"
+                               + (f" [{state}]" if state.startswith("running (") else ""))
+        lines.append(f"{kind}: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+    cells = [(j.run, j.attack, e, t, j.episodes, j.options) for j in plan.evaluate for t, e in j.cells]
+    lines.append(f"evaluation cells stored: {sum(c in stored for c in cells)} of {len(cells)}")
+    return lines + details

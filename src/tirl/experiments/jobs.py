@@ -1,0 +1,117 @@
+"""What one grid job does, as a plain function of (job spec, database path) that any backend can call.
+
+A job claims its row, keeps a heartbeat while it works, and records its result in one transaction.
+Training resumes the run's newest checkpoint; evaluation skips the cells already stored, so a job
+killed half-way and run again redoes only what is missing and never stores a cell twice.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from tirl.experiments.grid import NATURAL, EvalJob, TrainJob, digest
+from tirl.experiments.store import CLAIMED, DONE, FAILED, Store, owner_id
+
+HEARTBEAT_S = 5.0
+
+
+class Heartbeat:
+    """While a job runs: refresh its claim every HEARTBEAT_S, so other runners see it is alive."""
+
+    def __init__(self, store: Store, table: str, hash_: str, owner: str):
+        self.store, self.table, self.hash, self.owner = store, table, hash_, owner
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.beat, daemon=True)
+
+    def beat(self) -> None:
+        while not self.stop.wait(HEARTBEAT_S):
+            self.store.heartbeat(self.table, self.hash, self.owner)
+
+    def __enter__(self) -> "Heartbeat":
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop.set()
+        self.thread.join()
+
+
+def one_line(error: BaseException) -> str:
+    text = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {text[0][:300] if text else ''}"
+
+
+def run_job(job: TrainJob | EvalJob, db: str) -> tuple[str, str]:
+    """Claim, run and record one job: (DONE | FAILED | BUSY, a short message)."""
+    import torch
+
+    store, owner = Store(db), owner_id()
+    table = "runs" if isinstance(job, TrainJob) else "eval_jobs"
+    outcome = store.claim(table, job.hash, owner)
+    if outcome != CLAIMED:
+        return outcome, " (already done)" if outcome == DONE else ""
+    torch.set_num_threads(job.threads)
+    t0 = time.perf_counter()
+    with Heartbeat(store, table, job.hash, owner):
+        try:
+            facts = train(job) if isinstance(job, TrainJob) else evaluate(job, store)
+        except Exception as e:
+            store.finish(table, job.hash, owner, error=one_line(e))
+            return FAILED, one_line(e)
+    store.finish(table, job.hash, owner, **facts)
+    return DONE, f" ({time.perf_counter() - t0:.1f} s)"
+
+
+def train(job: TrainJob) -> dict[str, Any]:
+    """Train (or resume) the run; its checkpoint, steps and speed for the runs table."""
+    from tirl import train as training
+    from tirl.errors import UsageError
+    from tirl.run import RunDir, TrainConfig
+
+    path = Path(job.run_dir)
+    run = RunDir(path)
+    if run.exists():
+        if digest(run.config().to_json()) != job.hash:
+            raise UsageError(f"{path} holds a run with another config than this grid cell")
+        trainer = training.resume(path, progress=False)
+    else:
+        trainer = training.start(TrainConfig.from_json(job.config), path, progress=False)
+    started = trainer.step
+    summary = trainer.train()
+    facts = {"checkpoint": str(run.latest()), "steps": summary["steps"], "wall_s": summary["wall_s"]}
+    if summary["steps"] > started:  # a run finished before a kill keeps the speed it was measured at
+        facts["steps_per_s"] = summary["steps_per_s"]
+    return facts
+
+
+def evaluate(job: EvalJob, store: Store) -> dict[str, Any]:
+    """Evaluate the cells of job not yet in the database, storing each as soon as it is done."""
+    from tirl.evaluate import EvalSettings, Subject, attacked_arm, load_run, save_arm, validate
+
+    stored = store.evaluation_keys(job.run)
+    todo = [(t, e) for t, e in job.cells if (job.attack, e, t, job.episodes, job.options) not in stored]
+    if not todo:
+        return {}
+    s = job.settings
+    path = Path(job.run_dir)
+    with Subject.open(path, load_run(path, None), job.episodes, s["seed"]) as subject:
+        for threat, eps in todo:
+            settings = EvalSettings(attacks=(job.attack,), eps=eps, threats=(threat,), episodes=job.episodes,
+                                    seed=s["seed"], options=s["attack_options"], budget=s["budget"],
+                                    max_steps=s["max_steps"])
+            t0 = time.perf_counter()
+            if job.attack == NATURAL:
+                arm = subject.natural(settings.max_steps)
+                save_arm(path, arm, settings, None)
+            else:
+                validate(settings)
+                arm = attacked_arm(subject, job.attack, threat, eps, settings, None)
+            store.upsert_evaluation({
+                "run": job.run, "attack": job.attack, "eps": eps, "threat": threat, "episodes": job.episodes,
+                "options": job.options, "returns": arm.returns, "lengths": arm.lengths, "mean": arm.mean,
+                "action_diff": arm.action_diff, "unchanged": arm.unchanged, "wall_s": arm.wall_s,
+                "prepare_s": time.perf_counter() - t0 - arm.wall_s})
+    return {}

@@ -1,0 +1,250 @@
+"""The results database: one SQLite file (WAL mode) shared by every worker of a grid.
+
+Tables:
+  runs         one training job per config hash: env, defense, params, seed, status, checkpoint, speed
+  eval_jobs    one evaluation job per (run, attack, settings): its status, for claims and `grid status`
+  evaluations  one row per (run, attack, eps, threat, episodes, options): per-episode returns and diagnostics
+Every write is one `BEGIN IMMEDIATE` transaction on a fresh connection, so several processes (local
+workers, Ray tasks on this host) may write at once; writers queue on the lock for up to BUSY_MS.
+Rows are upserted by their unique keys, so re-running a job never duplicates a result.
+
+A job is claimed by writing its owner (host:pid) and a heartbeat; a claim whose process is gone
+(same host) or whose heartbeat is older than STALE_S (any host) is taken over, which is how a cell
+killed half-way gets redone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import sqlite3
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+from tirl.errors import UsageError
+
+BUSY_MS = 60_000
+STALE_S = 120.0
+STATUSES = ("pending", "running", "done", "failed")
+JOB_TABLES = ("runs", "eval_jobs")
+CLAIMED, DONE, BUSY, FAILED = "claimed", "done", "busy", "failed"
+EVAL_KEY = ("run", "attack", "eps", "threat", "episodes", "options")
+EVAL_FIELDS = EVAL_KEY + ("returns", "lengths", "mean", "action_diff", "unchanged", "wall_s", "prepare_s")
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+  hash TEXT PRIMARY KEY,
+  env TEXT NOT NULL,
+  defense TEXT NOT NULL,
+  params TEXT NOT NULL,
+  seed INTEGER NOT NULL,
+  config TEXT NOT NULL,
+  run_dir TEXT NOT NULL,
+  status TEXT NOT NULL DEFAULT 'pending' CHECK (status IN ('pending', 'running', 'done', 'failed')),
+  error TEXT,
+  owner TEXT,
+  heartbeat REAL,
+  checkpoint TEXT,
+  steps INTEGER,
+  wall_s REAL,
+  steps_per_s REAL,
+  updated REAL
+);
+CREATE TABLE IF NOT EXISTS eval_jobs (
+  hash TEXT PRIMARY KEY,
+  run TEXT NOT NULL REFERENCES runs(hash),
+  attack TEXT NOT NULL,
+  status TEXT NOT NULL DEFAULT 'pending' CHECK (status IN ('pending', 'running', 'done', 'failed')),
+  error TEXT,
+  owner TEXT,
+  heartbeat REAL,
+  updated REAL
+);
+CREATE TABLE IF NOT EXISTS evaluations (
+  id INTEGER PRIMARY KEY,
+  run TEXT NOT NULL REFERENCES runs(hash),
+  attack TEXT NOT NULL,
+  eps REAL NOT NULL,
+  threat TEXT NOT NULL,
+  episodes INTEGER NOT NULL,
+  options TEXT NOT NULL,
+  returns TEXT NOT NULL,
+  lengths TEXT NOT NULL,
+  mean REAL NOT NULL,
+  action_diff REAL,
+  unchanged REAL,
+  wall_s REAL,
+  prepare_s REAL,
+  updated REAL,
+  UNIQUE (run, attack, eps, threat, episodes, options)
+);
+"""
+
+
+def owner_id() -> str:
+    """This process as a claim owner: host:pid."""
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def process_alive(pid: int) -> bool:
+    """Whether pid is a live (not zombie) process on this host."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def claim_live(owner: str | None, heartbeat: float | None, now: float) -> bool:
+    """Whether a 'running' claim still belongs to a working process."""
+    if owner is None or heartbeat is None or now - heartbeat > STALE_S:
+        return False
+    host, _, pid = owner.rpartition(":")
+    if host != socket.gethostname():
+        return True
+    return int(pid) != os.getpid() and process_alive(int(pid))
+
+
+def canonical(obj: Any) -> str:
+    """JSON with sorted keys and no spaces: the text stored in keys and hashes."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"))
+
+
+class Store:
+    """The results database at path (created with its schema on first use)."""
+
+    def __init__(self, path: Path | str):
+        self.path = Path(path).absolute()
+        db = self.connect()
+        try:
+            db.executescript(SCHEMA)
+        except sqlite3.DatabaseError as e:
+            raise UsageError(f"cannot use results database {self.path} ({e}); choose another with --db") from None
+        finally:
+            db.close()
+
+    def connect(self) -> sqlite3.Connection:
+        """A connection in autocommit mode (transactions are explicit), WAL, waiting on locks."""
+        if self.path.is_dir():
+            raise UsageError(f"results database {self.path} is a directory; give a file with --db")
+        try:
+            db = sqlite3.connect(self.path, timeout=BUSY_MS / 1000, isolation_level=None)
+            db.row_factory = sqlite3.Row
+            db.execute(f"PRAGMA busy_timeout = {BUSY_MS}")
+            db.execute("PRAGMA journal_mode = WAL")
+            db.execute("PRAGMA synchronous = NORMAL")  # WAL stays consistent on a crash; commits skip an fsync
+        except sqlite3.DatabaseError as e:
+            raise UsageError(f"cannot use results database {self.path} ({e}); choose another with --db") from None
+        return db
+
+    @contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """One write transaction: taken with BEGIN IMMEDIATE, committed, or rolled back on any error."""
+        db = self.connect()
+        try:
+            db.execute("BEGIN IMMEDIATE")
+            yield db
+            db.execute("COMMIT")
+        except BaseException:
+            if db.in_transaction:
+                db.execute("ROLLBACK")
+            raise
+        finally:
+            db.close()
+
+    def query(self, sql: str, args: tuple = ()) -> list[dict[str, Any]]:
+        """Rows of a read-only query as dicts."""
+        db = self.connect()
+        try:
+            return [dict(row) for row in db.execute(sql, args)]
+        except sqlite3.DatabaseError as e:
+            raise UsageError(f"cannot read results database {self.path} ({e})") from None
+        finally:
+            db.close()
+
+    def register_run(self, row: dict[str, Any]) -> str:
+        """Add a pending training job unless its hash is known; returns the run directory on record."""
+        with self.transaction() as db:
+            db.execute("INSERT INTO runs (hash, env, defense, params, seed, config, run_dir, updated) "
+                       "VALUES (:hash, :env, :defense, :params, :seed, :config, :run_dir, :updated) "
+                       "ON CONFLICT (hash) DO NOTHING", {**row, "updated": time.time()})
+            return db.execute("SELECT run_dir FROM runs WHERE hash = ?", (row["hash"],)).fetchone()[0]
+
+    def register_eval_job(self, hash_: str, run: str, attack: str) -> None:
+        with self.transaction() as db:
+            db.execute("INSERT INTO eval_jobs (hash, run, attack, updated) VALUES (?, ?, ?, ?) "
+                       "ON CONFLICT (hash) DO NOTHING", (hash_, run, attack, time.time()))
+
+    def claim(self, table: str, hash_: str, owner: str) -> str:
+        """Take a job for owner: CLAIMED, or DONE (nothing to do), or BUSY (a live process holds it)."""
+        assert table in JOB_TABLES
+        now = time.time()
+        with self.transaction() as db:
+            row = db.execute(f"SELECT status, owner, heartbeat FROM {table} WHERE hash = ?", (hash_,)).fetchone()
+            if row is None:
+                raise UsageError(f"job {hash_} is not registered in {self.path}")
+            if row["status"] == "done":
+                return DONE
+            if row["status"] == "running" and claim_live(row["owner"], row["heartbeat"], now):
+                return BUSY
+            db.execute(f"UPDATE {table} SET status = 'running', owner = ?, heartbeat = ?, error = NULL, "
+                       "updated = ? WHERE hash = ?", (owner, now, now, hash_))
+        return CLAIMED
+
+    def heartbeat(self, table: str, hash_: str, owner: str) -> None:
+        with self.transaction() as db:
+            db.execute(f"UPDATE {table} SET heartbeat = ? WHERE hash = ? AND owner = ? AND status = 'running'",
+                       (time.time(), hash_, owner))
+
+    def finish(self, table: str, hash_: str, owner: str, error: str | None = None, **facts: Any) -> None:
+        """Mark a claimed job done (with facts about it, e.g. steps_per_s) or failed with error."""
+        sets = {"status": "failed" if error else "done", "error": error, "updated": time.time(), **facts}
+        assignments = ", ".join(f"{k} = :{k}" for k in sets)
+        with self.transaction() as db:
+            db.execute(f"UPDATE {table} SET {assignments} WHERE hash = :hash AND owner = :owner",
+                       {**sets, "hash": hash_, "owner": owner})
+
+    def upsert_evaluation(self, row: dict[str, Any]) -> None:
+        """Insert or replace one evaluation cell by its unique key."""
+        values = {k: row[k] for k in EVAL_FIELDS}
+        for k in ("returns", "lengths"):
+            values[k] = json.dumps(values[k])
+        values["updated"] = time.time()
+        names = ", ".join(values)
+        updates = ", ".join(f"{k} = excluded.{k}" for k in values if k not in EVAL_KEY)
+        with self.transaction() as db:
+            db.execute(f"INSERT INTO evaluations ({names}) VALUES ({', '.join(':' + k for k in values)}) "
+                       f"ON CONFLICT ({', '.join(EVAL_KEY)}) DO UPDATE SET {updates}", values)
+
+    def evaluation_keys(self, run: str) -> set[tuple]:
+        """(attack, eps, threat, episodes, options) of the cells of run already stored."""
+        rows = self.query("SELECT attack, eps, threat, episodes, options FROM evaluations WHERE run = ?", (run,))
+        return {(r["attack"], r["eps"], r["threat"], r["episodes"], r["options"]) for r in rows}
+
+    def runs(self) -> list[dict[str, Any]]:
+        return self.query("SELECT * FROM runs ORDER BY hash")
+
+    def eval_jobs(self) -> list[dict[str, Any]]:
+        return self.query("SELECT * FROM eval_jobs ORDER BY hash")
+
+    def evaluations(self) -> list[dict[str, Any]]:
+        """Every evaluation cell, per-episode lists decoded, in key order."""
+        rows = self.query(f"SELECT * FROM evaluations ORDER BY {', '.join(EVAL_KEY)}")
+        for row in rows:
+            row["returns"], row["lengths"] = json.loads(row["returns"]), json.loads(row["lengths"])
+        return rows
+
+
+def open_existing(path: Path | str) -> Store:
+    """The database at path, which must exist (reports and status never create one)."""
+    if not Path(path).exists():
+        raise UsageError(f"no results database at {path}; run `tirl grid run` first or pass --db")
+    return Store(path)

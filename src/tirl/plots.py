@@ -1,0 +1,43 @@
+"""Figures of evaluation results (matplotlib, PNG): returns per attack for each method."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from tirl.checkpoint import atomic_write
+from tirl.table import LABELS, ORDER, Summary, row_rank
+
+BAR_COLUMNS = tuple(c for c in ORDER if c not in ("average", "attack-average", "worst"))
+
+
+def attack_bars(summaries: Sequence[Summary], path: Path) -> None:
+    """One panel per (environment, threat): grouped bars of mean return (± std over runs) per attack and method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels: dict[tuple[str, str], list[Summary]] = {}
+    for s in sorted(summaries, key=lambda s: row_rank(s.method)):
+        panels.setdefault((s.env_id, s.threat), []).append(s)
+    envs = list(dict.fromkeys(env for env, _ in panels))
+    threats = list(dict.fromkeys(threat for _, threat in panels))
+    fig, axes = plt.subplots(len(envs), len(threats), figsize=(6 * len(threats), 3.2 * len(envs)), squeeze=False)
+    for (env_id, threat), members in panels.items():
+        ax = axes[envs.index(env_id)][threats.index(threat)]
+        columns = [c for c in BAR_COLUMNS if any(c in m.scores for m in members)]
+        width = 0.8 / len(members)
+        for i, member in enumerate(members):
+            scores = [member.scores.get(c, (np.nan, 0.0)) for c in columns]
+            x = np.arange(len(columns)) + (i - (len(members) - 1) / 2) * width
+            ax.bar(x, [m for m, _ in scores], width, yerr=[s for _, s in scores], label=member.method, capsize=2)
+        ax.set_xticks(np.arange(len(columns)), [LABELS[c] for c in columns], fontsize=8)
+        ax.set_title(f"{env_id}, {threat}-box, eps = {members[0].eps:g}", fontsize=9)
+        ax.set_ylabel("return")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))
+    plt.close(fig)

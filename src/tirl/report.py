@@ -1,0 +1,348 @@
+"""Reports from the results database: the paper's Tables 2-4, bootstrap CIs, the cost table, and plots.
+
+Per environment and evaluation setting (threat, eps, episodes, options): rows = methods (runs
+grouped by their config without the seed), columns = Natural, the attacks, Average (natural and
+attacks together, as the paper) and Worst (the lowest attacked return, as the robust-RL literature
+reports). A cell is mean +- std (ddof=0) over seeds of each run's mean episode return; bold within
+5% of the column's best (tirl.table). The 95% CIs are scipy's percentile bootstrap over seeds with
+a fixed generator, so the output is deterministic. Plots: return vs eps per attack for each swept
+hyperparameter (the paper's bW and K ablation figures), and training curves from evals.jsonl.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from tirl.errors import UsageError
+from tirl.experiments.store import Store
+from tirl.table import LABELS, ORDER, Score, bold_cells, digits_for, format_score, markdown_table, row_rank
+
+NATURAL = "natural"
+BOOKKEEPING = ("seed", "eval_every", "eval_episodes", "checkpoint_every")  # do not define a method
+SWEPT = {"bdr": "bin_width", "vq": "codebook_size"}  # the paper's ablation hyperparameters
+BOOTSTRAP_SEED = 0
+BOOTSTRAP_RESAMPLES = 2000
+TRAIN_COST = "train_h"
+COST_LABELS = {TRAIN_COST: "Train (h / 1e6 steps)"}
+DEFAULT_OPTIONS = {"seed": 12_345, "max_steps": None, "budget": 1.0, "attack_options": {}}  # not in headings
+Rows = dict[str, dict[str, list[float]]]  # method -> column -> one value per run
+
+
+@dataclass(frozen=True)
+class Setting:
+    """What one table is about: environment, threat model, eps and the evaluation settings."""
+
+    env: str
+    threat: str
+    eps: float
+    episodes: int
+    options: str
+
+    @property
+    def heading(self) -> str:
+        extra = {k: v for k, v in json.loads(self.options).items() if DEFAULT_OPTIONS.get(k) != v}
+        tag = "; " + ", ".join(f"{k}={v}" for k, v in sorted(extra.items())) if extra else ""
+        return f"{self.env}, {self.threat}-box, eps = {self.eps:g}, {self.episodes} episodes{tag}"
+
+
+@dataclass
+class Results:
+    """The finished runs (hash -> row, config decoded, with a method label) and their evaluation cells."""
+
+    runs: dict[str, dict[str, Any]]
+    evaluations: list[dict[str, Any]]
+
+
+def load_results(store: Store, envs: Iterable[str] | None = None) -> Results:
+    """Done runs (optionally of some environments only) and their evaluations."""
+    done = [r for r in store.runs() if r["status"] == "done"]
+    present = sorted({r["env"] for r in done})
+    for env in envs or ():
+        if env not in present:
+            raise UsageError(f"no finished runs of {env} in {store.path}; present: {', '.join(present) or 'none'}")
+    runs = {r["hash"]: {**r, "config": json.loads(r["config"])} for r in done if not envs or r["env"] in envs}
+    for h, (label, order) in method_labels(runs).items():
+        runs[h]["method"], runs[h]["order"] = label, order
+    return Results(runs, [e for e in store.evaluations() if e["run"] in runs])
+
+
+def flat(config: dict[str, Any]) -> dict[str, Any]:
+    """A config as one level (sac.* nested keys prefixed), without the keys that do not define a method."""
+    out = {k: v for k, v in config.items() if k not in BOOKKEEPING and k != "sac"}
+    out.update({f"sac.{k}": tuple(v) if isinstance(v, list) else v for k, v in config.get("sac", {}).items()})
+    return out
+
+
+def base_method(defense: str) -> str:
+    return "SAC" if defense == "none" else f"SAC-TIRL-{defense.upper()}"
+
+
+def method_labels(runs: dict[str, dict[str, Any]]) -> dict[str, tuple[str, tuple]]:
+    """hash -> (the paper's row label plus the config values that tell apart methods sharing it in an env,
+    a sort key: paper row order, then those values numerically)."""
+    groups: dict[tuple, dict[str, Any]] = {}
+    for r in runs.values():
+        f = flat(r["config"])
+        groups.setdefault((r["env"], base_method(r["defense"]), tuple(sorted(f.items()))), f)
+    labels = {}
+    for h, r in runs.items():
+        mine, base = flat(r["config"]), base_method(r["defense"])
+        rivals = [f for (env, b, _), f in groups.items() if (env, b) == (r["env"], base)]
+        differ = [k for k in mine if any(f.get(k) != mine[k] for f in rivals)]
+        label = base + (f" ({', '.join(f'{k}={mine[k]}' for k in differ)})" if differ else "")
+        values = tuple((0, mine[k], "") if isinstance(mine[k], (int, float)) else (1, 0, str(mine[k])) for k in differ)
+        labels[h] = (label, (row_rank(label), base, values))
+    return labels
+
+
+def method_order(label: str, results: Results) -> tuple:
+    """The sort key of a method label (see method_labels)."""
+    return next(r["order"] for r in results.runs.values() if r["method"] == label)
+
+
+def score_rows(results: Results) -> dict[Setting, Rows]:
+    """Per setting: method -> column -> per-run mean returns (natural, attacks, average, worst)."""
+    means = {(e["run"], e["attack"], e["threat"], e["eps"], e["episodes"], e["options"]): e["mean"]
+             for e in results.evaluations}
+    tables: dict[Setting, dict[str, dict[str, float]]] = {}
+    for (run, attack, threat, eps, episodes, options), mean in sorted(means.items()):
+        if attack != NATURAL:
+            setting = Setting(results.runs[run]["env"], threat, eps, episodes, options)
+            tables.setdefault(setting, {}).setdefault(run, {})[attack] = mean
+    out: dict[Setting, Rows] = {}
+    for setting in sorted(tables, key=lambda s: (s.env, s.threat, s.eps, s.episodes, s.options)):
+        per_run = tables[setting]
+        attacks = sorted({a for cells in per_run.values() for a in cells}, key=column_rank)
+        rows: Rows = {}
+        for run in sorted(per_run, key=lambda h: (method_order(results.runs[h]["method"], results), h)):
+            cells = dict(per_run[run])
+            natural = means.get((run, NATURAL, "none", 0.0, setting.episodes, setting.options))
+            if natural is not None:
+                cells[NATURAL] = natural
+            if natural is not None and all(a in cells for a in attacks):
+                cells["average"] = float(np.mean([natural, *(cells[a] for a in attacks)]))
+                cells["worst"] = min(cells[a] for a in attacks)
+            row = rows.setdefault(results.runs[run]["method"], {})
+            for column, value in cells.items():
+                row.setdefault(column, []).append(value)
+        out[setting] = rows
+    return out
+
+
+def column_rank(column: str) -> tuple[int, str]:
+    return (ORDER.index(column) if column in ORDER else len(ORDER), column)
+
+
+def columns_of(rows: Rows) -> list[str]:
+    present = {c for cells in rows.values() for c in cells}
+    return sorted(present, key=column_rank)
+
+
+def mean_std(rows: Rows) -> dict[str, dict[str, Score]]:
+    return {m: {c: (float(np.mean(v)), float(np.std(v))) for c, v in cells.items()} for m, cells in rows.items()}
+
+
+def bootstrap_ci(values: list[float]) -> Score | None:
+    """95% percentile-bootstrap CI of the mean over seeds (None for fewer than 2 seeds)."""
+    from scipy.stats import bootstrap
+
+    if len(values) < 2:
+        return None
+    if len(set(values)) == 1:
+        return values[0], values[0]
+    res = bootstrap((np.asarray(values),), np.mean, n_resamples=BOOTSTRAP_RESAMPLES, method="percentile",
+                    rng=np.random.default_rng(BOOTSTRAP_SEED))
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def ci_rows(rows: Rows) -> dict[str, dict[str, Score]]:
+    out: dict[str, dict[str, Score]] = {}
+    for method, cells in rows.items():
+        out[method] = {c: ci for c, v in cells.items() if (ci := bootstrap_ci(v)) is not None}
+    return out
+
+
+def format_ci(score: Score, digits: int) -> str:
+    return f"[{score[0]:.{digits}f}, {score[1]:.{digits}f}]"
+
+
+def cost_rows(results: Results) -> dict[str, Rows]:
+    """Per env: method -> training hours per 1e6 steps, and per attack evaluation seconds per 50 episodes."""
+    per_run: dict[str, dict[str, dict[str, list[float]]]] = {}
+    for h, r in sorted(results.runs.items()):
+        if r["steps_per_s"]:
+            per_run.setdefault(r["env"], {}).setdefault(h, {})[TRAIN_COST] = [1e6 / r["steps_per_s"] / 3600]
+    for e in results.evaluations:
+        env = results.runs[e["run"]]["env"]
+        per_run.setdefault(env, {}).setdefault(e["run"], {}).setdefault(e["attack"], []).append(
+            e["wall_s"] / e["episodes"] * 50)
+    out: dict[str, Rows] = {}
+    for env in sorted(per_run):
+        rows: Rows = {}
+        for run in sorted(per_run[env], key=lambda h: (method_order(results.runs[h]["method"], results), h)):
+            row = rows.setdefault(results.runs[run]["method"], {})
+            for column, values in per_run[env][run].items():
+                row.setdefault(column, []).append(float(np.mean(values)))
+        out[env] = rows
+    return out
+
+
+def latex_escape(text: str) -> str:
+    for plain, tex in (("\\", r"\textbackslash{}"), ("_", r"\_"), ("&", r"\&"), ("%", r"\%"), ("±", r"$\pm$")):
+        text = text.replace(plain, tex)
+    return text
+
+
+def latex_table(rows: dict[str, dict[str, Score]], columns: list[str], digits: int, fmt=format_score,
+                highlight: bool = True) -> str:
+    """The same table as tirl.table.markdown_table, as a LaTeX tabular (booktabs)."""
+    bold = bold_cells(rows, columns) if highlight else set()
+    header = " & ".join(["Method", *(latex_escape(LABELS.get(c, COST_LABELS.get(c, c))) for c in columns)])
+    lines = [r"\begin{tabular}{l" + "r" * len(columns) + "}", r"\toprule", header + r" \\", r"\midrule"]
+    for method, cells in rows.items():
+        text = [fmt(cells[c], digits).replace("±", r"$\pm$") if c in cells else "--" for c in columns]
+        text = [rf"\textbf{{{t}}}" if (method, c) in bold else t for t, c in zip(text, columns)]
+        lines.append(" & ".join([latex_escape(method), *text]) + r" \\")
+    return "\n".join([*lines, r"\bottomrule", r"\end{tabular}"])
+
+
+def table(rows: dict[str, dict[str, Score]], columns: list[str], fmt_name: str, digits: int,
+          fmt=format_score, highlight: bool = True) -> str:
+    if fmt_name == "latex":
+        return latex_table(rows, columns, digits, fmt, highlight)
+    labelled = {m: {COST_LABELS.get(c, c): s for c, s in cells.items()} for m, cells in rows.items()}
+    return markdown_table(labelled, [COST_LABELS.get(c, c) for c in columns], digits, fmt, highlight)
+
+
+def heading(text: str, level: int, fmt_name: str) -> str:
+    if fmt_name == "latex":
+        return ("\\section*{" if level == 2 else "\\subsection*{") + latex_escape(text) + "}"
+    return "#" * level + " " + text
+
+
+def render(results: Results, fmt_name: str = "md") -> str:
+    """The whole report as Markdown or LaTeX text."""
+    parts = [heading("Results (mean ± std over seeds; bold: within 5% of the column's best)", 2, fmt_name)]
+    for setting, rows in score_rows(results).items():
+        columns = columns_of(rows)
+        scores = mean_std(rows)
+        digits = digits_for(scores)
+        parts.append(heading(setting.heading, 3, fmt_name))
+        parts.append(table(scores, columns, fmt_name, digits))
+        parts.append("95% bootstrap CI of the mean over seeds:" if fmt_name == "md"
+                     else r"\par 95\% bootstrap CI of the mean over seeds:\par")
+        parts.append(table(ci_rows(rows), columns, fmt_name, digits, format_ci, highlight=False))
+    parts.append(heading("Computational cost (training hours per 1e6 steps; evaluation seconds per 50 episodes)",
+                         2, fmt_name))
+    for env, rows in cost_rows(results).items():
+        parts.append(heading(env, 3, fmt_name))
+        parts.append(table(mean_std(rows), columns_of_cost(rows), fmt_name, 2, highlight=False))
+    return "\n\n".join(parts) + "\n"
+
+
+def columns_of_cost(rows: Rows) -> list[str]:
+    present = {c for cells in rows.values() for c in cells}
+    return ([TRAIN_COST] if TRAIN_COST in present else []) + sorted(present - {TRAIN_COST}, key=column_rank)
+
+
+def write_report(results: Results, text: str, fmt_name: str, out: Path) -> list[Path]:
+    """report.md or report.tex, and the PNG plots, in out."""
+    from tirl.checkpoint import atomic_write
+
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / ("report.tex" if fmt_name == "latex" else "report.md")
+    atomic_write(path, lambda f: f.write(text.encode()))
+    return [path, *ablation_plots(results, out), *training_plots(results, out)]
+
+
+def pyplot():
+    """matplotlib's pyplot on the file-only Agg backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_band(ax, points: dict[float, list[float]], label: str, marker: str | None = None) -> None:
+    """Mean over seeds with a +- std band."""
+    xs = sorted(points)
+    ys = np.array([np.mean(points[x]) for x in xs])
+    sd = np.array([np.std(points[x]) for x in xs])
+    ax.plot(xs, ys, marker=marker, label=label)
+    ax.fill_between(xs, ys - sd, ys + sd, alpha=0.2)
+
+
+def ablation_plots(results: Results, out: Path) -> list[Path]:
+    """Return vs eps per attack, one line per bW (or K) value and SAC, per env and threat model."""
+    series: dict[tuple[str, str], dict[str, dict[str, dict[float, list[float]]]]] = {}
+    for setting, rows in score_rows(results).items():
+        for method, cells in rows.items():
+            for attack, values in cells.items():
+                if attack not in ("average", "worst", NATURAL):
+                    line = series.setdefault((setting.env, setting.threat), {}).setdefault(attack, {}).setdefault(
+                        method, {})
+                    line[setting.eps] = values
+                    if NATURAL in cells:
+                        line[0.0] = cells[NATURAL]  # eps = 0 is the unattacked return
+    plt, paths = pyplot(), []
+    for (env, threat), attacks in sorted(series.items()):
+        methods = sorted({m for lines in attacks.values() for m in lines}, key=lambda m: method_order(m, results))
+        for family in SWEPT.values():
+            shown = [m for m in methods if f"{family}=" in m or m == "SAC"]
+            eps_count = max(len(set(attacks[a].get(m, {})) - {0.0}) for a in attacks for m in shown) if shown else 0
+            if not any(f"{family}=" in m for m in shown) or eps_count < 2:
+                continue
+            names = sorted(attacks, key=column_rank)
+            fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.2), squeeze=False)
+            for ax, attack in zip(axes[0], names):
+                for method in shown:
+                    if method in attacks[attack]:
+                        plot_band(ax, attacks[attack][method], method, marker="o")
+                ax.set(title=f"{LABELS.get(attack, attack)} ({threat}-box)", xlabel="eps", ylabel="return")
+            axes[0][0].legend(fontsize=7)
+            fig.suptitle(f"{env}: return vs eps for each {family}")
+            fig.tight_layout()
+            path = out / f"ablation-{env}-{family}-{threat}.png"
+            fig.savefig(path, dpi=100)
+            plt.close(fig)
+            paths.append(path)
+    return paths
+
+
+def training_curves(results: Results) -> dict[str, dict[str, dict[int, list[float]]]]:
+    """env -> method -> step -> eval returns over seeds, from each run's evals.jsonl."""
+    curves: dict[str, dict[str, dict[int, list[float]]]] = {}
+    for r in sorted(results.runs.values(), key=lambda r: r["hash"]):
+        path = Path(r["run_dir"]) / "evals.jsonl"
+        if not path.exists():
+            continue
+        points = curves.setdefault(r["env"], {}).setdefault(r["method"], {})
+        for line in path.read_text().splitlines():
+            if line.strip():
+                record = json.loads(line)
+                points.setdefault(int(record["step"]), []).append(float(record["mean"]))
+    return curves
+
+
+def training_plots(results: Results, out: Path) -> list[Path]:
+    """Mean (+- std over seeds) deterministic evaluation return vs training steps, per env."""
+    plt, paths = pyplot(), []
+    for env, methods in sorted(training_curves(results).items()):
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        for method in sorted(methods, key=lambda m: method_order(m, results)):
+            plot_band(ax, methods[method], method)
+        ax.set(xlabel="environment steps", ylabel="eval return", title=f"{env}: training curves")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = out / f"training-{env}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    return paths

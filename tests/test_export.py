@@ -1,0 +1,70 @@
+"""`tirl export`: evaluation-only copies of runs (the shipped demo agents) and `tirl demo`'s bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from pathlib import Path
+
+import pytest
+
+from tirl.checkpoint import load_torch, read_json
+from tirl.cli import main
+from tirl.evaluate import EvalSettings, evaluate
+from tirl.export import export_run, train_command
+from tirl.run import RunDir, TrainConfig
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+QUICK = EvalSettings(attacks=("random", "min-q"), eps=0.3, threats=("gray", "white"), episodes=2, max_steps=50,
+                     options={"steps": 3})
+
+
+def returns(run: Path) -> list[list[float]]:
+    [ev] = evaluate([run], QUICK)
+    return [arm.returns for arm in (ev.natural, *ev.arms)]
+
+
+def test_export_keeps_what_evaluation_needs_and_gives_the_same_numbers(trained_pendulum, tmp_path: Path) -> None:
+    src = shutil.copytree(trained_pendulum("bdr"), tmp_path / "src", ignore=shutil.ignore_patterns("evals", "tb"))
+    (src / "attackers").mkdir(exist_ok=True)
+    (src / "attackers" / "pa-ad-0123.pt").write_bytes(b"cached director")
+    dest = export_run(src, tmp_path / "shipped")
+    state = load_torch(RunDir(dest).latest() / "agent.pt")
+    assert set(state) == {"model", "normalizer", "progress"}
+    assert not list(dest.rglob("replay.npz")) and not (dest / "tb").exists()
+    assert (dest / "attackers" / "pa-ad-0123.pt").read_bytes() == b"cached director"
+    assert read_json(dest / "provenance.json")["train_command"].startswith("tirl train --env InvertedPendulum-v5")
+    size = sum(f.stat().st_size for f in dest.rglob("*") if f.is_file())
+    assert size < sum(f.stat().st_size for f in src.rglob("*") if f.is_file()) / 2
+    assert returns(dest) == returns(src)
+
+
+def test_train_command_reproduces_the_config() -> None:
+    config = TrainConfig(env_id="Hopper-v5", defense="vq", codebook_size=1000, steps=5000, seed=3,
+                         norm_freeze="never").resolved()
+    command = train_command(config)
+    assert "--codebook-size 1000" in command and "--seed 3" in command and "--norm-freeze never" in command
+    assert "--bin-width" not in command
+    bdr = train_command(dataclasses.replace(config, defense="bdr"))
+    assert "--bin-width 0.15" in bdr and "--codebook-size" not in bdr
+
+
+def test_export_refuses_a_non_empty_destination_and_a_non_run(trained_pendulum, tmp_path: Path, capsys) -> None:
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "keep.txt").write_text("mine")
+    assert main(["export", str(trained_pendulum("none")), str(tmp_path / "full")]) == 2
+    assert "not empty" in capsys.readouterr().err
+    assert (tmp_path / "full" / "keep.txt").read_text() == "mine"
+    assert main(["export", str(tmp_path), str(tmp_path / "other")]) == 2
+    assert "not a tirl run directory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--envs", "Ant-v5"], "no shipped agents for Ant-v5"),
+    (["--agents", "nowhere", "--envs", "Hopper-v5"], "no shipped agent at nowhere"),
+])
+def test_demo_bad_input_exits_2_with_one_line(tmp_path: Path, capsys, args: list[str], message: str) -> None:
+    assert main(["demo", "--out", str(tmp_path / "demo"), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1

@@ -1,0 +1,168 @@
+"""Reliability: kills and full disks lose nothing; results are deterministic, traceable and streamed."""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import os
+import signal
+import subprocess
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from tirl import checkpoint
+from tirl import evaluate as evaluation
+from tirl.agent.sac import SAC
+from tirl.attacks import ATTACKS, AttackContext, Victim, make_attack
+from tirl.attacks.base import BUDGET_TOL
+from tirl.checkpoint import load_torch, read_json, verify_manifest
+from tirl.cli import main
+from tirl.envs import make_env
+from tirl.evaluate import EvalSettings, evaluate
+from tirl.normalizer import Normalizer
+from tirl.run import RunDir, TrainConfig
+from tirl.train import start
+from tirl.transforms import BDR, VQ
+
+from conftest import untrained_run
+
+TINY = ["--env", "InvertedPendulum-v5", "--warmup", "500", "--eval-every", "1000000", "--threads", "1",
+        "--no-progress"]
+
+
+def latest_step(run: Path) -> int:
+    pointer = run / "checkpoints" / "latest.json"
+    return read_json(pointer)["step"] if pointer.exists() else 0
+
+
+def test_sigkill_during_training_then_resume_finishes(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "tirl.cli", "train", *TINY, "--steps", "6000", "--checkpoint-every", "500",
+           "--out", str(run)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    deadline = time.monotonic() + 600  # torch import alone can take a minute on a loaded machine
+    while latest_step(run) < 1500 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert proc.poll() is None, f"training ended before it could be killed: {proc.stderr.read().decode()[-500:]}"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_at = latest_step(run)
+    assert 1500 <= killed_at < 6000
+    verify_manifest(RunDir(run).latest())  # the newest checkpoint on disk is complete
+    assert main(["train", "--resume", str(run), "--no-progress", "--threads", "1"]) == 0
+    assert latest_step(run) == 6000
+    verify_manifest(RunDir(run).latest())
+    assert len(list((run / "checkpoints").glob("step_*"))) == 1
+
+
+def test_disk_full_while_saving_keeps_the_last_checkpoint(tmp_path: Path, monkeypatch, capsys) -> None:
+    run = tmp_path / "run"
+    assert main(["train", *TINY, "--steps", "1000", "--checkpoint-every", "500", "--out", str(run)]) == 0
+    before = {p: p.read_bytes() for p in RunDir(run).latest().iterdir()}
+
+    def full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    # only tirl's writes hit the full disk (TensorBoard's writer thread would hang on a failing fsync)
+    monkeypatch.setattr(checkpoint, "os", SimpleNamespace(fdopen=os.fdopen, replace=os.replace, fsync=full))
+    assert main(["train", "--resume", str(run), "--steps", "1500", "--no-progress", "--threads", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "disk full" in err and len(err.splitlines()) == 1
+    assert latest_step(run) == 1000
+    assert {p: p.read_bytes() for p in RunDir(run).latest().iterdir()} == before
+    assert not list(run.rglob("*.tmp"))
+    monkeypatch.undo()
+    assert main(["train", "--resume", str(run), "--steps", "1500", "--no-progress", "--threads", "1"]) == 0
+    assert latest_step(run) == 1500
+
+
+@pytest.mark.usefixtures("one_thread")
+def test_same_config_and_seed_give_bit_identical_training_and_evaluation(tmp_path: Path) -> None:
+    config = TrainConfig(env_id="InvertedPendulum-v5", defense="vq", codebook_size=64, steps=800, warmup_steps=500,
+                         seed=7, eval_every=800, eval_episodes=2, checkpoint_every=800)
+    runs = [tmp_path / "a", tmp_path / "b"]
+    for run in runs:
+        start(config, run, progress=False).train()
+    states = [load_torch(RunDir(run).latest() / "agent.pt")["model"] for run in runs]
+    assert states[0].keys() == states[1].keys()
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
+    settings = EvalSettings(attacks=("random", "min-q"), eps=0.3, threats=("white",), episodes=3, max_steps=40)
+    results = [[dataclasses.replace(arm, wall_s=0.0) for ev in evaluate([run], settings) for arm in (ev.natural, *ev.arms)]
+               for run in runs]
+    assert results[0] == results[1]
+
+
+def test_every_result_records_versions_and_git_revision(tmp_path: Path) -> None:
+    run = untrained_run(tmp_path / "run")
+    evaluate([run], EvalSettings(attacks=("random",), eps=0.1, episodes=1, max_steps=5))
+    record = read_json(run / "evals" / "random-gray-eps0.1.json")["provenance"]
+    assert record["packages"]["torch"] == torch.__version__
+    assert record["packages"]["gymnasium"] and "git" in record
+
+
+@pytest.mark.usefixtures("one_thread")
+def test_a_10000_episode_evaluation_streams_in_bounded_waves(tmp_path: Path, monkeypatch) -> None:
+    run = untrained_run(tmp_path / "run")
+    made = []
+    monkeypatch.setattr(evaluation, "make_env", lambda env_id: made.append(env_id) or make_env(env_id))
+    tracemalloc.start()
+    [ev] = evaluate([run], EvalSettings(attacks=("random",), eps=0.1, episodes=10_000, max_steps=2))
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert len(made) == evaluation.WAVE
+    assert len(ev.natural.returns) == len(ev.arms[0].returns) == 10_000 and set(ev.arms[0].lengths) <= {1, 2}
+    assert peak < 64 * 2**20
+
+
+def budget_victim(name: str, threat: str) -> Victim:
+    """An untrained pendulum agent behind the transform the attack needs (BDR where any T will do)."""
+    torch.manual_seed(0)
+    transform = VQ(256, 4) if name in ("codeword",) else BDR(0.05)
+    if isinstance(transform, VQ):
+        transform.codebook.copy_(torch.randn(256, 4, generator=torch.Generator().manual_seed(3)))
+    agent = SAC(4, 1, transform).requires_grad_(False)
+    return Victim(agent.actor, agent.critic, agent.transform, threat)
+
+
+def budget_states() -> tuple[torch.Tensor, Normalizer]:
+    """Random states, real ones from pendulum play (standardized by their own statistics), and extremes."""
+    env, normalizer, real = make_env("InvertedPendulum-v5"), Normalizer(4), []
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=0)
+    while len(real) < 600:
+        obs, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 1).astype(np.float32))
+        real.append(obs)
+        if term or trunc:
+            obs, _ = env.reset(seed=len(real))
+    normalizer.update(np.array(real))
+    normalizer.freeze()
+    g = torch.Generator().manual_seed(1)
+    extremes = 50.0 * torch.sign(torch.randn(100, 4, generator=g))  # far outside anything seen: 50 std
+    s = torch.cat([3 * torch.randn(500, 4, generator=g), torch.as_tensor(normalizer(np.array(real))), extremes])
+    return s.float(), normalizer
+
+
+@pytest.mark.usefixtures("one_thread")
+@pytest.mark.parametrize("threat", ["gray", "white"])
+@pytest.mark.parametrize("name", sorted(ATTACKS))
+def test_every_attack_keeps_the_budget_on_random_real_and_extreme_states(name: str, threat: str) -> None:
+    s, normalizer = budget_states()
+    victim = budget_victim(name, threat)
+    for eps in (0.0, 0.075, 0.3):
+        attack = make_attack(name, eps)
+        attack.prepare(victim, AttackContext("InvertedPendulum-v5", normalizer, cache_dir=None, budget=0.01))
+        attack.reset(len(s))
+        s_adv = attack(victim, s)  # the base class raises BudgetViolation outside the ball
+        if eps == 0:
+            assert torch.equal(s_adv, s)
+        else:
+            raw = attack.perturb(victim, s)  # the attack itself, before the base class's check
+            assert float((raw - s).abs().max()) <= eps + BUDGET_TOL

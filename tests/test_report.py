@@ -1,0 +1,96 @@
+"""`tirl report` on a fixed database matches the committed golden files; plots are written.
+
+Set TIRL_UPDATE_GOLDEN=1 to rewrite tests/golden/report.{md,tex} after an intended change.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from tirl.cli import main
+from tirl.experiments.grid import digest
+from tirl.experiments.store import Store, canonical
+from tirl.report import load_results, render
+from tirl.run import TrainConfig
+
+GOLDEN = Path(__file__).parent / "golden"
+OPTIONS = canonical({"seed": 12345, "max_steps": None, "budget": 1.0, "attack_options": {}})
+ATTACK_DROP = {"random": 0.9, "action-diff": 0.5, "min-q": 0.4}
+METHODS = [("none", {}, 1.0), ("bdr", {"bin_width": 0.1}, 1.1), ("bdr", {"bin_width": 0.3}, 0.8),
+           ("vq", {}, 1.05)]
+
+
+def fixed_database(tmp: Path) -> Path:
+    """Hopper runs of four methods (3 seeds; 2 for VQ) at two eps, and one Reacher method: fixed numbers."""
+    store = Store(tmp / "fixed.db")
+    for env, methods, base in (("Hopper-v5", METHODS, 3000.0), ("Reacher-v5", METHODS[:1], -5.0)):
+        for m, (defense, params, scale) in enumerate(methods):
+            for seed in range(2 if defense == "vq" else 3):
+                config = TrainConfig(env_id=env, defense=defense, seed=seed, steps=1000, **params).resolved()
+                h = digest(config.to_json())
+                run_dir = tmp / "runs" / h
+                run_dir.mkdir(parents=True)
+                (run_dir / "evals.jsonl").write_text("".join(
+                    json.dumps({"step": step, "mean": base * scale * step / 1000 + seed, "returns": []}) + "\n"
+                    for step in (500, 1000)))
+                store.register_run({"hash": h, "env": env, "defense": defense, "params": json.dumps(params),
+                                    "seed": seed, "config": canonical(config.to_json()), "run_dir": str(run_dir)})
+                store.claim("runs", h, "fixture:1")
+                store.finish("runs", h, "fixture:1", steps=1000, wall_s=10.0, steps_per_s=50.0 + 5 * m + seed)
+                natural = base * scale * (1 + 0.01 * seed)
+                cells = [("natural", "none", 0.0, natural)] + [
+                    (attack, "gray", eps, natural - abs(natural) * (1 - drop * (1 - eps) * (1 + 0.1 * (m == 1))))
+                    for attack, drop in ATTACK_DROP.items() for eps in (0.075, 0.15)]
+                for i, (attack, threat, eps, mean) in enumerate(cells):
+                    store.upsert_evaluation({
+                        "run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2, "options": OPTIONS,
+                        "returns": [mean - 10.0, mean + 10.0], "lengths": [1000, 1000], "mean": mean,
+                        "action_diff": 0.1, "unchanged": 0.5, "wall_s": 2.0 + seed + i, "prepare_s": 0.0})
+    return tmp / "fixed.db"
+
+
+@pytest.mark.parametrize("fmt, name", [("md", "report.md"), ("latex", "report.tex")])
+def test_report_matches_golden(tmp_path, capsys, fmt, name):
+    db = fixed_database(tmp_path)
+    assert main(["report", "--db", str(db), "--format", fmt]) == 0
+    text = capsys.readouterr().out
+    golden = GOLDEN / name
+    if os.environ.get("TIRL_UPDATE_GOLDEN"):
+        golden.write_text(text)
+    assert text == golden.read_text()
+
+
+def test_report_content_follows_the_paper_rules(tmp_path):
+    text = render(load_results(Store(fixed_database(tmp_path)), ["Hopper-v5"]), "md")
+    assert "Reacher" not in text
+    table = text.split("### Hopper-v5, gray-box, eps = 0.075, 2 episodes\n\n")[1].split("\n\n")[0].splitlines()
+    assert table[0] == "| Method | Natural | Random | Action Diff | Min Q | Average | Worst |"
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in table[2:]]
+    rows = [row[0] for row in cells]
+    assert rows == ["SAC", "SAC-TIRL-BDR (bin_width=0.1)", "SAC-TIRL-BDR (bin_width=0.3)", "SAC-TIRL-VQ"]
+    sac, bdr = cells[0], cells[1]
+    assert sac[1] == "3030 ± 24"  # natural: seeds 3000, 3030, 3060; std with ddof=0
+    assert sac[6] == sac[4] and sac[4] != sac[5]  # Worst = Min Q, the lowest attack
+    assert bdr[1] == "**3333 ± 27**" and not sac[1].startswith("**")  # 3030 < 0.95 * 3333
+
+
+def test_report_writes_plots(tmp_path):
+    db = fixed_database(tmp_path)
+    assert main(["report", "--db", str(db), "--out", str(tmp_path / "out")]) == 0
+    names = sorted(p.name for p in (tmp_path / "out").iterdir())
+    assert names == ["ablation-Hopper-v5-bin_width-gray.png", "report.md", "training-Hopper-v5.png",
+                     "training-Reacher-v5.png"]
+    assert all((tmp_path / "out" / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for n in names if n.endswith(".png"))
+
+
+def test_missing_database_or_environment_is_a_usage_error(tmp_path, capsys):
+    assert main(["report", "--db", str(tmp_path / "none.db")]) == 2
+    assert "no results database" in capsys.readouterr().err
+    assert not (tmp_path / "none.db").exists()
+    assert main(["report", "--db", str(fixed_database(tmp_path)), "--env", "Ant-v5"]) == 2
+    err = capsys.readouterr().err
+    assert "no finished runs of Ant-v5" in err and "present: Hopper-v5, Reacher-v5" in err
