@@ -29,11 +29,13 @@ def test_export_keeps_what_evaluation_needs_and_gives_the_same_numbers(trained_p
     src = shutil.copytree(trained_pendulum("bdr"), tmp_path / "src", ignore=shutil.ignore_patterns("evals", "tb"))
     (src / "attackers").mkdir(exist_ok=True)
     (src / "attackers" / "pa-ad-0123.pt").write_bytes(b"cached director")
+    (src / "attackers" / "robust-sarsa-critics-0123.pt").write_bytes(b"training-only ensemble")
     dest = export_run(src, tmp_path / "shipped")
     state = load_torch(RunDir(dest).latest() / "agent.pt")
     assert set(state) == {"model", "normalizer", "progress"}
     assert not list(dest.rglob("replay.npz")) and not (dest / "tb").exists()
     assert (dest / "attackers" / "pa-ad-0123.pt").read_bytes() == b"cached director"
+    assert not (dest / "attackers" / "robust-sarsa-critics-0123.pt").exists()
     assert read_json(dest / "provenance.json")["train_command"].startswith("tirl train --env InvertedPendulum-v5")
     size = sum(f.stat().st_size for f in dest.rglob("*") if f.is_file())
     assert size < sum(f.stat().st_size for f in src.rglob("*") if f.is_file()) / 2

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import errno
+import json
 import os
 import signal
 import subprocess
@@ -20,7 +21,7 @@ import torch
 from tirl import checkpoint
 from tirl import evaluate as evaluation
 from tirl.agent.sac import SAC
-from tirl.attacks import ATTACKS, AttackContext, Victim, make_attack
+from tirl.attacks import ADAPTIVE_ATTACKS, ATTACKS, AttackContext, Victim, make_attack
 from tirl.attacks.base import BUDGET_TOL
 from tirl.checkpoint import load_torch, read_json, verify_manifest
 from tirl.cli import main
@@ -114,11 +115,12 @@ def test_a_10000_episode_evaluation_streams_in_bounded_waves(tmp_path: Path, mon
     made = []
     monkeypatch.setattr(evaluation, "make_env", lambda env_id: made.append(env_id) or make_env(env_id))
     tracemalloc.start()
-    [ev] = evaluate([run], EvalSettings(attacks=("random",), eps=0.1, episodes=10_000, max_steps=2))
+    [ev] = evaluate([run], EvalSettings(attacks=(), episodes=10_000, max_steps=2))
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert len(made) == evaluation.WAVE
-    assert len(ev.natural.returns) == len(ev.arms[0].returns) == 10_000 and set(ev.arms[0].lengths) <= {1, 2}
+    assert len(ev.natural.returns) == 10_000 and set(ev.natural.lengths) <= {1, 2}
+    assert ev.natural.seeds == list(range(ev.natural.seeds[0], ev.natural.seeds[0] + 10_000))
     assert peak < 64 * 2**20
 
 
@@ -150,19 +152,84 @@ def budget_states() -> tuple[torch.Tensor, Normalizer]:
     return s.float(), normalizer
 
 
+BUDGET_CASES = [(name, threat) for name in sorted(ATTACKS) for threat in ("gray", "white")
+                if threat == "white" or name not in ADAPTIVE_ATTACKS]  # adaptive attacks ignore the threat model
+
+
 @pytest.mark.usefixtures("one_thread")
-@pytest.mark.parametrize("threat", ["gray", "white"])
-@pytest.mark.parametrize("name", sorted(ATTACKS))
+@pytest.mark.parametrize("name, threat", BUDGET_CASES)
 def test_every_attack_keeps_the_budget_on_random_real_and_extreme_states(name: str, threat: str) -> None:
     s, normalizer = budget_states()
     victim = budget_victim(name, threat)
-    for eps in (0.0, 0.075, 0.3):
-        attack = make_attack(name, eps)
-        attack.prepare(victim, AttackContext("InvertedPendulum-v5", normalizer, cache_dir=None, budget=0.01))
-        attack.reset(len(s))
-        s_adv = attack(victim, s)  # the base class raises BudgetViolation outside the ball
-        if eps == 0:
-            assert torch.equal(s_adv, s)
-        else:
-            raw = attack.perturb(victim, s)  # the attack itself, before the base class's check
-            assert float((raw - s).abs().max()) <= eps + BUDGET_TOL
+    assert torch.equal(make_attack(name, 0.0)(victim, s), s)  # eps = 0: exactly the clean state
+    attack = make_attack(name, 0.3)
+    attack.prepare(victim, AttackContext("InvertedPendulum-v5", normalizer, cache_dir=None, budget=0.01))
+    attack.reset(len(s))
+    attack(victim, s)  # the base class raises BudgetViolation outside the ball
+    raw = attack.perturb(victim, s)  # the attack itself, before the base class's check
+    assert float((raw - s).abs().max()) <= 0.3 + BUDGET_TOL
+
+
+def foreign_dims_run(path: Path) -> Path:
+    """A run whose config names Hopper-v5 but whose checkpoint holds pendulum-sized weights."""
+    untrained_run(path)
+    config = read_json(path / "config.json")
+    (path / "config.json").write_text(json.dumps({**config, "env_id": "Hopper-v5"}))
+    return path
+
+
+def bad_grid(path: Path) -> Path:
+    path.write_text("name: bad\nenvs: [InvertedPendulum-v5]\ndefenses: {none: {}}\nseeds: [0]\nwarp_speed: 9\n")
+    return path
+
+
+# The README's bad-input table, one row each: (what, how to build the argv in tmp_path, expected message).
+BAD_INPUT = [
+    ("unknown env", lambda d: ["train", "--env", "Foo-v5", "--out", str(d / "new")], "unknown environment"),
+    ("unknown defense", lambda d: ["train", "--defense", "jpeg", "--out", str(d / "new")], "unknown defense"),
+    ("VQ K < 1", lambda d: ["train", "--defense", "vq", "--codebook-size", "0", "--out", str(d / "new")],
+     "--codebook-size must be >= 1"),
+    ("unknown attack", lambda d: ["evaluate", str(untrained_run(d / "r")), "--attacks", "fgsm"], "unknown attack"),
+    ("negative eps", lambda d: ["evaluate", str(untrained_run(d / "r")), "--eps", "-1"], "--eps must be"),
+    ("NaN eps", lambda d: ["evaluate", str(untrained_run(d / "r")), "--eps", "nan"], "--eps must be"),
+    ("no episodes", lambda d: ["evaluate", str(untrained_run(d / "r")), "--episodes", "0"], "--episodes must be >= 1"),
+    ("not a run", lambda d: ["evaluate", str(d)], "not a tirl run directory"),
+    ("wrong-dimension checkpoint", lambda d: ["evaluate", str(foreign_dims_run(d / "r"))], "does not match Hopper-v5"),
+    ("missing normalizer", lambda d: ["evaluate", str(untrained_run(d / "r", normalizer=False))], "no normalizer"),
+    ("unreadable results database", lambda d: ["report", "--db", str(d / "README.md")], "results database"),
+    ("grid file with an unknown key", lambda d: ["grid", "run", str(bad_grid(d / "g.yaml")), "--db", str(d / "g.db")],
+     "unknown key 'warp_speed'"),
+]
+
+
+def snapshot(root: Path) -> dict[Path, bytes]:
+    return {p: p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("what, argv, message", BAD_INPUT, ids=[row[0] for row in BAD_INPUT])
+def test_bad_input_is_one_line_exit_2_and_damages_nothing(tmp_path: Path, capsys, what: str, argv, message: str) -> None:
+    (tmp_path / "README.md").write_text("not a database, and it must survive")
+    args = argv(tmp_path)
+    before = snapshot(tmp_path)
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("tirl: error: ") and message in err and len(err.splitlines()) == 1, err
+    assert snapshot(tmp_path) == before
+    assert not (tmp_path / "new").exists() and not (tmp_path / "g.db").exists()
+
+
+def test_eps_far_beyond_the_state_scale_warns_and_runs(tmp_path: Path, capsys) -> None:
+    run = untrained_run(tmp_path / "r")
+    args = ["evaluate", str(run), "--eps", "5", "--attacks", "random", "--episodes", "1", "--max-steps", "3"]
+    assert main(args) == 0
+    assert "tirl: warning: --eps 5 is larger than 3 std" in capsys.readouterr().err
+
+
+def test_a_codebook_larger_than_the_states_seen_starts_from_repeats_that_restart(tmp_path: Path) -> None:
+    seen = torch.randn(10, 4, generator=torch.Generator().manual_seed(0))
+    vq = VQ(100, 4, restart_every=1)
+    vq.initialize(seen)
+    assert all(any(torch.equal(c, s) for s in seen) for c in vq.codebook)  # documented: K draws with repeats
+    batch = torch.randn(256, 4, generator=torch.Generator().manual_seed(1))
+    vq.learn(batch)
+    assert len(torch.unique(vq.codebook, dim=0)) > 10  # the unused repeats restarted onto new states

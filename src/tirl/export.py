@@ -2,8 +2,9 @@
 
 An exported run keeps what evaluation needs and nothing else: config.json, one checkpoint with the
 model weights (policy, critics, codebook) and the frozen normalizer, but no optimizer state and no
-replay buffer; the run's denoisers and cached attackers (RS critics, PA-AD directors), whose cache
-keys are the victim's weight digest and so stay valid; the training command and evaluation log.
+replay buffer; the run's denoisers and cached attackers (the chosen RS critics, PA-AD directors),
+whose cache keys are the victim's weight digest and so stay valid; the training command and
+evaluation log.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from tirl.errors import UsageError
 from tirl.run import RunDir, TrainConfig
 
 CARRIED = ("denoisers", "attackers")  # sub-directories evaluation reuses
+# not shipped: full RS critic ensembles (evaluation loads only the chosen critic), unfinished writes
+TRAINING_ONLY = ("robust-sarsa-critics-*", ".*.tmp")
 DEFAULTS = TrainConfig(env_id="InvertedPendulum-v5")
 
 
@@ -50,7 +53,7 @@ def export_run(src: Path, dest: Path) -> Path:
                                "progress": state.get("progress", {"step": step})}, replay=None)
     for name in CARRIED:
         if (source.path / name).is_dir():
-            shutil.copytree(source.path / name, tmp / name)
+            shutil.copytree(source.path / name, tmp / name, ignore=shutil.ignore_patterns(*TRAINING_ONLY))
     if (source.path / "evals.jsonl").exists():
         shutil.copy2(source.path / "evals.jsonl", tmp / "evals.jsonl")
     write_json(tmp / "provenance.json", {"source": str(src), "step": step, "train_command": train_command(config)})

@@ -13,13 +13,27 @@ from tirl.table import LABELS, ORDER, Summary, row_rank
 BAR_COLUMNS = tuple(c for c in ORDER if c not in ("average", "attack-average", "worst"))
 
 
-def attack_bars(summaries: Sequence[Summary], path: Path) -> None:
-    """One panel per (environment, threat): grouped bars of mean return (± std over runs) per attack and method."""
+def pyplot():
+    """matplotlib's pyplot on the file-only Agg backend (imported only when a figure is drawn)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Lay out, write the PNG atomically, and free the figure."""
+    fig.tight_layout()
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=100))
+    pyplot().close(fig)
+    return path
+
+
+def attack_bars(summaries: Sequence[Summary], path: Path) -> None:
+    """One panel per (environment, threat): grouped bars of mean return (± std over runs) per attack and method."""
+    plt = pyplot()
     panels: dict[tuple[str, str], list[Summary]] = {}
     for s in sorted(summaries, key=lambda s: row_rank(s.method)):
         panels.setdefault((s.env_id, s.threat), []).append(s)
@@ -38,6 +52,4 @@ def attack_bars(summaries: Sequence[Summary], path: Path) -> None:
         ax.set_title(f"{env_id}, {threat}-box, eps = {members[0].eps:g}", fontsize=9)
         ax.set_ylabel("return")
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))
-    plt.close(fig)
+    save_figure(fig, path)

@@ -20,6 +20,7 @@ import numpy as np
 
 from tirl.errors import UsageError
 from tirl.experiments.store import Store
+from tirl.plots import pyplot, save_figure
 from tirl.table import LABELS, ORDER, Score, bold_cells, digits_for, format_score, markdown_table, row_rank
 
 NATURAL = "natural"
@@ -260,16 +261,6 @@ def write_report(results: Results, text: str, fmt_name: str, out: Path) -> list[
     return [path, *ablation_plots(results, out), *training_plots(results, out)]
 
 
-def pyplot():
-    """matplotlib's pyplot on the file-only Agg backend."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_band(ax, points: dict[float, list[float]], label: str, marker: str | None = None) -> None:
     """Mean over seeds with a +- std band."""
     xs = sorted(points)
@@ -308,11 +299,7 @@ def ablation_plots(results: Results, out: Path) -> list[Path]:
                 ax.set(title=f"{LABELS.get(attack, attack)} ({threat}-box)", xlabel="eps", ylabel="return")
             axes[0][0].legend(fontsize=7)
             fig.suptitle(f"{env}: return vs eps for each {family}")
-            fig.tight_layout()
-            path = out / f"ablation-{env}-{family}-{threat}.png"
-            fig.savefig(path, dpi=100)
-            plt.close(fig)
-            paths.append(path)
+            paths.append(save_figure(fig, out / f"ablation-{env}-{family}-{threat}.png"))
     return paths
 
 
@@ -340,9 +327,5 @@ def training_plots(results: Results, out: Path) -> list[Path]:
             plot_band(ax, methods[method], method)
         ax.set(xlabel="environment steps", ylabel="eval return", title=f"{env}: training curves")
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        path = out / f"training-{env}.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save_figure(fig, out / f"training-{env}.png"))
     return paths

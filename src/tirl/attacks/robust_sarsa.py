@@ -201,38 +201,54 @@ class RobustSarsa(Attack):
         self.selection: dict[str, Any] = {}
 
     def prepare(self, victim: Victim, context: AttackContext) -> None:
-        """Train (or load) the critics of this victim, then pick (or load) the strongest for this eps."""
-        critics, key = self._critics(victim, context)
+        """Train (or load) the critics of this victim, then pick (or load) the strongest for this eps.
+
+        The choice file holds the chosen critic itself, so a victim prepared once needs only that
+        file (the shipped demo agents carry no full critic ensembles)."""
+        key = self._critics_key(victim, context)
         path = cache_file(context, "robust-sarsa-choice", {**key, "eps": self.eps, "threat": victim.threat,
                                                             "pgd": dataclasses.asdict(self.pgd)})
-        if path is not None and path.exists():
-            state = load_torch(path)
-            index, returns = int(state["index"]), state["returns"]
+        state = load_torch(path) if path is not None and path.exists() else {}
+        if "critic" in state:
+            critic = SarsaCritics(1, context.normalizer.dim, victim.actor.act_dim, self.config.hidden)
+            critic.load_state_dict(state["critic"])
+            self.critic = critic.requires_grad_(False)
         else:
-            index, returns = self._select(victim, critics, context)
+            critics = self._critics(victim, context, key)
+            if state:
+                index, returns = int(state["index"]), state["returns"]
+            else:
+                index, returns = self._select(victim, critics, context)
+            self.critic = critics.member(index)
             if path is not None:
-                save_torch(path, {"index": torch.tensor(index), "returns": returns})
-        self.critic = critics.member(index)
-        self.selection = {"index": index, "grid": self.config.grid[index], "returns": returns.tolist()}
+                save_torch(path, {"index": torch.tensor(index), "returns": returns,
+                                  "critic": self.critic.state_dict()})
+            state = {"index": index, "returns": returns}
+        index = int(state["index"])
+        self.selection = {"index": index, "grid": self.config.grid[index], "returns": state["returns"].tolist()}
 
-    def _critics(self, victim: Victim, context: AttackContext) -> tuple[SarsaCritics, dict[str, Any]]:
+    def _critics_key(self, victim: Victim, context: AttackContext) -> dict[str, Any]:
+        """What the critics depend on: the victim, env, seed and training budget and settings."""
         cfg = self.config
         steps, updates = max(1, round(cfg.data_steps * context.budget)), max(1, round(cfg.updates * context.budget))
-        key = {"victim": victim_digest(victim, context.normalizer), "env": context.env_id, "seed": context.seed,
-               "data_steps": steps, "updates": updates, "config": dataclasses.asdict(cfg)}
+        return {"victim": victim_digest(victim, context.normalizer), "env": context.env_id, "seed": context.seed,
+                "data_steps": steps, "updates": updates, "config": dataclasses.asdict(cfg)}
+
+    def _critics(self, victim: Victim, context: AttackContext, key: dict[str, Any]) -> SarsaCritics:
+        cfg = self.config
         critics = SarsaCritics(len(cfg.grid), context.normalizer.dim, victim.actor.act_dim, cfg.hidden)
         path = cache_file(context, "robust-sarsa-critics", key)
         if path is not None and path.exists():
             critics.load_state_dict(load_torch(path)["critics"])
-            return critics.requires_grad_(False), key
+            return critics.requires_grad_(False)
         generator = torch.Generator().manual_seed(context.seed)
-        data = collect(victim, context, cfg, steps, generator)
+        data = collect(victim, context, cfg, key["data_steps"], generator)
         with torch.random.fork_rng():
             torch.manual_seed(context.seed)
-            critics = train_critics(data, victim.act(data.s2), cfg, updates, generator)
+            critics = train_critics(data, victim.act(data.s2), cfg, key["updates"], generator)
         if path is not None:
             save_torch(path, {"critics": critics.state_dict()})
-        return critics, key
+        return critics
 
     def _select(self, victim: Victim, critics: SarsaCritics, context: AttackContext) -> tuple[int, torch.Tensor]:
         """Index of the critic whose attack gives the lowest mean return, and every critic's mean return."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -11,6 +12,8 @@ from tirl.attacks import PAPER_ATTACKS
 from tirl.attacks.base import THREATS
 from tirl.errors import UsageError
 from tirl.train import EVAL_SEED
+
+LARGE_EPS = 3.0  # std units: standardized states mostly lie within +-3
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -72,6 +75,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from tirl.table import summary_tables
 
     torch.set_num_threads(args.threads)
+    if args.eps is not None and LARGE_EPS < args.eps < math.inf:  # bad values are refused below
+        print(f"tirl: warning: --eps {args.eps:g} is larger than {LARGE_EPS:g} std: the ball covers most of the "
+              "standardized state range, so returns measure little beyond noise", file=sys.stderr)
     settings = EvalSettings(attacks=attack_names(args.attacks), eps=args.eps, threats=threats(args.threat),
                             episodes=args.episodes, seed=args.seed, defense=args.defense,
                             options=pgd_options(args), budget=args.attack_budget, max_steps=args.max_steps)
