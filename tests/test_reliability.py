@@ -45,7 +45,7 @@ def latest_step(run: Path) -> int:
 
 def test_sigkill_during_training_then_resume_finishes(tmp_path: Path) -> None:
     run = tmp_path / "run"
-    cmd = [sys.executable, "-m", "tirl.cli", "train", *TINY, "--steps", "6000", "--checkpoint-every", "500",
+    cmd = [sys.executable, "-m", "tirl.cli", "train", *TINY, "--steps", "3000", "--checkpoint-every", "500",
            "--out", str(run)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             env={**os.environ, "OMP_NUM_THREADS": "1"})
@@ -56,10 +56,10 @@ def test_sigkill_during_training_then_resume_finishes(tmp_path: Path) -> None:
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     killed_at = latest_step(run)
-    assert 1500 <= killed_at < 6000
+    assert 1500 <= killed_at < 3000
     verify_manifest(RunDir(run).latest())  # the newest checkpoint on disk is complete
     assert main(["train", "--resume", str(run), "--no-progress", "--threads", "1"]) == 0
-    assert latest_step(run) == 6000
+    assert latest_step(run) == 3000
     verify_manifest(RunDir(run).latest())
     assert len(list((run / "checkpoints").glob("step_*"))) == 1
 
