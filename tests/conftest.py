@@ -86,3 +86,16 @@ def copy_run(src: Path, dst: Path) -> Path:
     """A copy without logs or earlier evaluations, so evaluations never write into the shared fixture."""
     shutil.copytree(src, dst, ignore=shutil.ignore_patterns("tb", "evals", "attackers", "denoisers"))
     return dst
+
+
+@pytest.fixture
+def weights_only_flags(monkeypatch) -> list:
+    """The weights_only argument of every torch.load call during the test (a cache must load weights-only)."""
+    real_load, flags = torch.load, []
+
+    def spy(*args, **kwargs):
+        flags.append(kwargs.get("weights_only"))
+        return real_load(*args, **kwargs)
+
+    monkeypatch.setattr(torch, "load", spy)
+    return flags

@@ -105,26 +105,19 @@ def test_budget(prepared, pendulum, threat: str) -> None:
     assert torch.equal(make_attack("pa-ad", 0.0)(v, s), s)
 
 
-def test_second_prepare_loads_the_cache_weights_only(prepared, pendulum, monkeypatch) -> None:
+def test_second_prepare_loads_the_cache_weights_only(prepared, pendulum, weights_only_flags, monkeypatch) -> None:
     attack, first_seconds = prepared
     victim, context = pendulum
-    real_load, weights_only = torch.load, []
-
-    def spy(*args, **kwargs):
-        weights_only.append(kwargs.get("weights_only"))
-        return real_load(*args, **kwargs)
-
     def no_training(*args, **kwargs):
         raise AssertionError("a cached director must not be retrained")
 
-    monkeypatch.setattr(torch, "load", spy)
     monkeypatch.setattr(paad, "PPO", no_training)
     again = PAAD(EPS, seed=0, **SHORT)
     start = time.perf_counter()
     again.prepare(victim, context)
     seconds = time.perf_counter() - start
     assert seconds < 0.2 * first_seconds, (seconds, first_seconds)
-    assert weights_only and all(w is True for w in weights_only)
+    assert weights_only_flags and all(w is True for w in weights_only_flags)
     for a, b in zip(attack.director.state_dict().values(), again.director.state_dict().values(), strict=True):
         assert torch.equal(a, b)
     s = torch.randn(8, context.normalizer.dim)

@@ -69,22 +69,15 @@ def test_budget(prepared, pendulum, threat: str) -> None:
     assert torch.equal(make_attack("robust-sarsa", 0.0)(v, s), s)
 
 
-def test_second_prepare_loads_the_cache_weights_only(prepared, pendulum, monkeypatch) -> None:
+def test_second_prepare_loads_the_cache_weights_only(prepared, pendulum, weights_only_flags) -> None:
     attack, first_seconds = prepared
     victim, context = pendulum
-    real_load, weights_only = torch.load, []
-
-    def spy(*args, **kwargs):
-        weights_only.append(kwargs.get("weights_only"))
-        return real_load(*args, **kwargs)
-
-    monkeypatch.setattr(torch, "load", spy)
     again = RobustSarsa(EPS, seed=0, **SMALL)
     start = time.perf_counter()
     again.prepare(victim, context)
     seconds = time.perf_counter() - start
     assert seconds < 0.2 * first_seconds, (seconds, first_seconds)
-    assert weights_only and all(w is True for w in weights_only)
+    assert weights_only_flags and all(w is True for w in weights_only_flags)
     assert again.selection == attack.selection
     for a, b in zip(attack.critic.state_dict().values(), again.critic.state_dict().values(), strict=True):
         assert torch.equal(a, b)
