@@ -1,4 +1,5 @@
-"""SAC training throughput on Hopper-v5: tirl vs Stable-Baselines3, VQ overhead, peak RSS.
+"""SAC training throughput on Hopper-v5: tirl vs Stable-Baselines3, several seeds as one batched
+ensemble (aggregate steps/s), VQ overhead, peak RSS.
 
 Every measurement runs in a fresh subprocess (this script re-invoked with --worker) with the same
 torch thread count. The timed window is N = --steps environment steps, each with one gradient update,
@@ -6,6 +7,7 @@ after W = --warmup uniform-random steps; the first update (and, for VQ, the code
 at the end of warm-up) and the final evaluation/checkpoint fall outside the window.
 
     python bench/train_throughput.py --steps 3000 --warmup 1000 --codebook-sizes 10000 100000 500000
+    python bench/train_throughput.py --steps 2000 --seeds 5 --codebook-sizes     # issue 8 target 2
 """
 
 from __future__ import annotations
@@ -63,6 +65,31 @@ def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, o
     return steps / (marks[total] - marks[warmup])
 
 
+def run_seeds(seeds: int, warmup: int, steps: int, out_dir: Path) -> float:
+    """Aggregate steps/s (seeds x steps per second) of `seeds` runs trained as one ensemble (tirl.seeds)."""
+    from tirl import seeds as ensembles
+    from tirl.run import TrainConfig
+
+    total = warmup + steps
+    config = TrainConfig(env_id=ENV_ID, steps=total, warmup_steps=warmup, eval_every=10 * total,
+                         checkpoint_every=10 * total, eval_episodes=1, replay_size=total)
+    ensemble = ensembles.start_seeds(config, list(range(seeds)), [out_dir / f"s{i}" for i in range(seeds)],
+                                     progress=False)
+    marks: dict[int, float] = {}
+    update = ensembles.update
+
+    def timed_update(agent, members):
+        """The ensemble's update, stamping the wall clock after the first and the last one."""
+        metrics = update(agent, members)
+        if members[0].step in (warmup, total):
+            marks[members[0].step] = time.perf_counter()
+        return metrics
+
+    ensembles.update = timed_update  # the module global SeedEnsemble.train calls
+    ensemble.train()
+    return seeds * steps / (marks[total] - marks[warmup])
+
+
 def run_sb3(warmup: int, steps: int) -> float:
     """Steps/s of SB3 SAC over N steps after its first update, timed by a callback."""
     from stable_baselines3 import SAC
@@ -102,6 +129,8 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="tirl-bench-") as tmp:
         if spec["impl"] == "sb3":
             sps = run_sb3(spec["warmup"], spec["steps"])
+        elif spec["impl"] == "tirl-seeds":
+            sps = run_seeds(spec["seeds"], spec["warmup"], spec["steps"], Path(tmp))
         else:
             sps = run_tirl(spec["defense"], spec.get("codebook_size"), spec["warmup"], spec["steps"],
                            Path(tmp) / "run")
@@ -145,6 +174,8 @@ def specs(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     base = {"threads": args.threads, "warmup": args.warmup, "steps": args.steps}
     out = {"tirl none": {**base, "impl": "tirl", "defense": "none"},
            "sb3": {**base, "impl": "sb3"}}
+    if args.seeds > 1:
+        out[f"tirl {args.seeds} seeds"] = {**base, "impl": "tirl-seeds", "seeds": args.seeds}
     for k in args.codebook_sizes:
         out[f"tirl vq K={k}"] = {**base, "impl": "tirl", "defense": "vq", "codebook_size": k}
     return out
@@ -191,6 +222,9 @@ def report(info: dict[str, Any], results: dict[str, dict[str, Any]],
               "other processes competed for the CPU; absolute figures are unreliable")
     print(f"tirl/SB3 throughput ratio: {results['tirl none']['ratio_vs_sb3']:.2f}")
     for label, r in results.items():
+        if label.endswith(" seeds"):
+            print(f"{label[5:]} as one ensemble, aggregate steps/s vs one SB3 run: {r['ratio_vs_sb3']:.2f}x")
+    for label, r in results.items():
         if "vq" in label:
             print(f"VQ step-time overhead {label[5:]}: {r['step_time_ratio_vs_none']:.2f}x of defense none")
     return {"machine": info, "env": ENV_ID, "warmup": args.warmup, "steps": args.steps,
@@ -207,6 +241,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads in every subprocess")
     p.add_argument("--codebook-sizes", type=int, nargs="*", default=[10_000, 100_000, 500_000],
                    help="VQ codebook sizes K to time (give the flag with no values to skip VQ)")
+    p.add_argument("--seeds", type=int, default=1, help="also time this many seeds as one batched ensemble")
     p.add_argument("--json", type=Path, help="write the numbers here")
     p.add_argument("--worker", help=argparse.SUPPRESS)  # internal: one measurement, spec as JSON
     return p.parse_args(argv)

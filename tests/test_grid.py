@@ -60,10 +60,11 @@ def test_tiny_grid_ray_matches_local(local, tmp_path):
     assert result_rows(tmp_path / "ray.db") == result_rows(local)
 
 
-def test_sigkill_mid_grid_then_rerun_completes_without_duplicates(local, tmp_path):
+def test_sigkill_mid_grid_then_rerun_completes_without_duplicates(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    db = tmp_path / "kill.db"
-    runner = subprocess.Popen([*TIRL, "grid", "run", str(TINY), "--db", str(db), "--root", str(tmp_path / "kill"),
+    db, grid = tmp_path / "kill.db", tmp_path / "tiny.yaml"
+    grid.write_text(TINY.read_text().replace("steps: 200", "steps: 800"))  # long enough to be killed mid-run
+    runner = subprocess.Popen([*TIRL, "grid", "run", str(grid), "--db", str(db), "--root", str(tmp_path / "kill"),
                                "--workers", "2"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     deadline = time.time() + 120
@@ -74,20 +75,19 @@ def test_sigkill_mid_grid_then_rerun_completes_without_duplicates(local, tmp_pat
     store = Store(db)
     assert any(r["status"] == "running" for r in store.runs())
     assert len(store.evaluations()) < CELLS
-    plan, stale = expand(TINY, tmp_path / "kill"), False
+    plan, stale = expand(grid, tmp_path / "kill"), False
     for _ in range(100):  # the orphaned worker notices its parent is gone and exits
         stale = any("running (stale" in line for line in status_lines(plan, store))
         if stale:
             break
         time.sleep(0.1)
     assert stale
-    assert grid_run(tmp_path, "kill", "--workers", "2") == 0
+    assert main(["grid", "run", str(grid), "--db", str(db), "--root", str(tmp_path / "kill"), "--workers", "2"]) == 0
     runs = store.runs()
-    assert {r["status"] for r in runs} == {"done"} and all(r["steps"] == 200 for r in runs)
-    rows = result_rows(db)
-    keys = [row[:5] for row in rows]
+    assert {r["status"] for r in runs} == {"done"} and all(r["steps"] == 800 for r in runs)
+    keys = [row[:5] for row in result_rows(db)]
     assert len(keys) == len(set(keys)) == CELLS
-    assert sorted(keys) == sorted(row[:5] for row in result_rows(local))
+    assert set(keys) == {(j.run, j.attack, t, e, j.episodes) for j in plan.evaluate for t, e in j.cells}
 
 
 class Finished:
@@ -98,6 +98,8 @@ class Finished:
 class InlineBackend:
     """Runs each job in this process at submit time (for tests of scheduling and failures)."""
 
+    workers = 1
+
     def submit(self, job, db):
         return Finished(run_job(job, db))
 
@@ -106,6 +108,28 @@ class InlineBackend:
 
     def close(self):
         pass
+
+
+class RecordingBackend(InlineBackend):
+    """Records the order jobs are submitted in and reports each done without running it."""
+
+    def __init__(self):
+        self.order = []
+
+    def submit(self, job, db):
+        self.order.append(job)
+        return Finished(("done", ""))
+
+
+def test_scheduler_evaluates_a_finished_run_before_training_the_next(tmp_path):
+    plan, backend = expand(TINY, tmp_path), RecordingBackend()
+    run_grid(plan, Store(tmp_path / "t.db"), backend, log=lambda line: None)
+    kinds = [(type(j).__name__, j.run if hasattr(j, "run") else j.hash) for j in backend.order]
+    assert len(kinds) == len(plan.jobs)
+    per_run = 1 + 3  # a training job, then its natural, random and action-diff evaluations
+    for i, run in enumerate(plan.train):
+        assert kinds[i * per_run] == ("TrainJob", run.hash)
+        assert kinds[i * per_run + 1:(i + 1) * per_run] == [("EvalJob", run.hash)] * 3
 
 
 def test_failed_job_blocks_its_evaluations_and_status_shows_the_error(tmp_path, capsys):
@@ -130,6 +154,8 @@ def test_failed_job_blocks_its_evaluations_and_status_shows_the_error(tmp_path, 
     ("defenses: {none: {}}\nenvs: [Hopper-v5]\nseeds: [0]\ntrain: {stepz: 5}", ["'stepz'", "steps"]),
     ("defenses: {none: {}}\nenvs: [Hopper-v5]\nseeds: [0]\nevaluate: {attacks: [min-qq]}", ["'min-qq'", "min-q"]),
     ("defenses: {none: {}\nenvs: [Hopper-v5]", ["not valid YAML"]),
+    ("defenses: {none: {}}\nenvs: [Hopper-v5]\nseeds: [0]\ndenoisers: [ae]", ["'ae'", "aed, vaed"]),
+    ("defenses: {none: {}}\nenvs: [Hopper-v5]\nseeds: [0]\ndenoisers: {aed: {epoch: 2}}", ["'epoch'", "epochs"]),
 ])
 def test_malformed_grid_is_one_line_naming_the_key_exit_2(tmp_path, capsys, text, named):
     grid = tmp_path / "bad.yaml"
@@ -156,3 +182,49 @@ def test_shipped_grids_expand_and_share_cells(tmp_path):
     main_runs = {j.hash for j in plans["paper-main"].train}
     for name in ("ablation-bw-hopper", "ablation-k-reacher"):  # the preset bW / K and SAC runs are the main grid's
         assert len(main_runs & {j.hash for j in plans[name].train}) == 2 * 3
+
+
+DENOISED = """
+name: denoised
+envs: [InvertedPendulum-v5]
+defenses:
+  none: {sa_reg: [0, 0.5]}
+seeds: [0]
+train: {steps: 300, warmup_steps: 150, eval_every: 300, eval_episodes: 1, checkpoint_every: 300,
+        replay_size: 1000, sac: {hidden: [32, 32], batch_size: 32}}
+denoisers: {aed: {epochs: 2, refresh_every: 1, holdout: 20}, vaed: {epochs: 2, refresh_every: 1, holdout: 20}}
+evaluate: {attacks: [random, min-q], eps: [0.3], threats: [gray], episodes: 2, max_steps: 40, options: {steps: 3}}
+threads: 1
+"""
+
+
+def test_denoisers_and_sa_in_a_grid_are_rows_of_their_own(tmp_path, capsys):
+    grid = tmp_path / "denoised.yaml"
+    grid.write_text(DENOISED)
+    plan = expand(grid, tmp_path)
+    assert [(j.defense, j.deps) for j in plan.denoise] == [("aed", (plan.train[0].hash,)),
+                                                           ("vaed", (plan.train[0].hash,))]  # not for SAC-SA
+    plain = tmp_path / "plain.yaml"
+    plain.write_text(DENOISED.replace("denoisers:", "# denoisers:"))
+    assert {j.hash for j in expand(plain, tmp_path).evaluate} < {j.hash for j in plan.evaluate}
+    db = tmp_path / "d.db"
+    assert main(["grid", "run", str(grid), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
+    store = Store(db)
+    assert [r["status"] for r in store.denoisers()] == ["done", "done"]
+    run_dir = Path(next(r["run_dir"] for r in store.runs() if r["hash"] == plan.train[0].hash))
+    assert {p.name for p in (run_dir / "denoisers").glob("*.pt")} == {"ae.pt", "vae.pt"}
+    assert len(store.evaluations()) == 4 * 3  # (SAC, SAC-SA, +aed, +vaed) x (natural, random, min-q)
+    capsys.readouterr()
+    assert main(["report", "--db", str(db)]) == 0
+    rows = [line.split(" | ")[0] for line in capsys.readouterr().out.split("95% bootstrap")[0].splitlines()
+            if line.startswith("| SAC")]
+    assert rows == ["| SAC", "| SAC-TIRL-AED", "| SAC-TIRL-VAED", "| SAC-SA"]
+
+
+def test_a_setting_written_as_an_integer_is_the_same_run_as_its_float_default(tmp_path):
+    plans = []
+    for i, none in enumerate(["{}", "{sa_reg: 0}", "[{sa_reg: 0.0}]"]):
+        grid = tmp_path / f"g{i}.yaml"
+        grid.write_text(f"envs: [InvertedPendulum-v5]\ndefenses: {{none: {none}}}\nseeds: [0]\ntrain: {{steps: 100}}")
+        plans.append(expand(grid, tmp_path))
+    assert len({p.train[0].hash for p in plans}) == 1

@@ -94,3 +94,26 @@ def test_missing_database_or_environment_is_a_usage_error(tmp_path, capsys):
     assert main(["report", "--db", str(fixed_database(tmp_path)), "--env", "Ant-v5"]) == 2
     err = capsys.readouterr().err
     assert "no finished runs of Ant-v5" in err and "present: Hopper-v5, Reacher-v5" in err
+
+
+def test_paper_table_is_quoted_under_ours_for_the_same_setting(tmp_path):
+    store = Store(tmp_path / "ip.db")
+    config = TrainConfig(env_id="InvertedPendulum-v5", steps=1000).resolved()
+    h = digest(config.to_json())
+    store.register_run({"hash": h, "env": config.env_id, "defense": "none", "params": "{}", "seed": 0,
+                        "config": canonical(config.to_json()), "run_dir": str(tmp_path / "run")})
+    store.claim("runs", h, "fixture:1")
+    store.finish("runs", h, "fixture:1", steps=1000, wall_s=10.0, steps_per_s=50.0)
+    for attack, threat, eps, mean in (("natural", "none", 0.0, 1000.0), ("min-q", "gray", 0.3, 400.0),
+                                      ("min-q", "gray", 0.2, 500.0)):
+        store.upsert_evaluation({"run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
+                                 "options": OPTIONS, "returns": [mean, mean], "lengths": [1000, 1000], "mean": mean,
+                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
+    text = render(load_results(store), "md", paper=True)
+    ours, theirs = text.split("eps = 0.3, 2 episodes")[1].split("The paper, Table 2 (gray-box)")[:2]
+    assert "| SAC | **1000 ± 0** | **400 ± 0** | **700 ± 0** | **400 ± 0** |" in ours
+    quoted = theirs.split("\n\n")[1].splitlines()
+    assert quoted[0] == "| Method | Natural | Min Q | Average | Worst |"
+    assert quoted[2] == "| SAC | **1000 ± 0** | 736 ± 317 | 594 | 89 |"  # Average and Worst over all six columns
+    assert len(quoted) == 2 + 5 and "Table 3" not in text and text.count("The paper") == 1  # not at eps 0.2
+    assert "The paper" not in render(load_results(store), "md")

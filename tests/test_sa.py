@@ -15,7 +15,7 @@ from tirl.agent.sa import SARegularizer, perturbed_states
 from tirl.agent.sac import SAC, SACConfig
 from tirl.attacks.pgd import gaussian_kl
 from tirl.cli import main
-from tirl.evaluate import method_name
+from tirl.run import method_name
 from tirl.run import RunDir, TrainConfig
 from tirl.train import resume
 from tirl.transforms import BDR, Identity

@@ -35,7 +35,7 @@ from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 from tirl.presets import preset
 from tirl.provenance import provenance
-from tirl.run import TrainConfig, load_agent
+from tirl.run import TrainConfig, load_agent, method_name
 from tirl.train import EVAL_SEED
 from tirl.transforms import Transform
 
@@ -249,17 +249,6 @@ def deployed_transform(run: Path, agent: SAC, defense: str | None) -> Transform:
             raise
         raise UsageError(f"--defense {defense}: denoisers are not available (no tirl.denoiser module)") from None
     return load_denoiser(Path(run), defense).eval()
-
-
-def method_name(config: TrainConfig, defense: str | None) -> str:
-    """The paper's row label: SAC, SAC-TIRL-BDR, SAC-TIRL-VQ, SAC-TIRL-AED, ...; SAC-SA, SAC-TIRL-VQ+SA with
-    the SA regularizer; SB3-SAC, SB3-SAC-TIRL-VQ, ... for models imported from Stable-Baselines3."""
-    base = "SAC" if config.origin == "tirl" else config.origin.upper()
-    parts = [] if config.defense == "none" else [config.defense.upper()]
-    if defense is not None:
-        parts.append(defense.upper() if defense in ("aed", "vaed") else Path(defense).name)
-    sa = ["SA"] if config.sa_reg > 0 else []
-    return f"{base}-TIRL-" + "+".join(parts + sa) if parts else "-".join([base, *sa])
 
 
 def group_key(config: TrainConfig, defense: str | None) -> tuple:

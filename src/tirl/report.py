@@ -19,8 +19,10 @@ from typing import Any, Iterable
 import numpy as np
 
 from tirl.errors import UsageError
-from tirl.experiments.store import Store
+from tirl.experiments.store import Store, canonical
+from tirl.paper import PAPER, format_quoted
 from tirl.plots import pyplot, save_figure
+from tirl.run import TrainConfig, method_name
 from tirl.table import LABELS, ORDER, Score, bold_cells, digits_for, format_score, markdown_table, row_rank
 
 NATURAL = "natural"
@@ -66,10 +68,25 @@ def load_results(store: Store, envs: Iterable[str] | None = None) -> Results:
     for env in envs or ():
         if env not in present:
             raise UsageError(f"no finished runs of {env} in {store.path}; present: {', '.join(present) or 'none'}")
-    runs = {r["hash"]: {**r, "config": json.loads(r["config"])} for r in done if not envs or r["env"] in envs}
+    runs = {r["hash"]: {**r, "config": json.loads(r["config"]), "test_defense": None}
+            for r in done if not envs or r["env"] in envs}
+    evaluations = [denoised(e, runs) for e in store.evaluations() if e["run"] in runs]
     for h, (label, order) in method_labels(runs).items():
         runs[h]["method"], runs[h]["order"] = label, order
-    return Results(runs, [e for e in store.evaluations() if e["run"] in runs])
+    return Results(runs, evaluations)
+
+
+def denoised(evaluation: dict[str, Any], runs: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """A cell evaluated with a test-time denoiser belongs to the method "run + denoiser" (SAC-TIRL-AED):
+    it is filed under a run key of its own, and its options lose the denoiser so it shares the table."""
+    options = json.loads(evaluation["options"])
+    defense = options.pop("defense", None)
+    options.pop("denoiser", None)
+    if defense is None:
+        return evaluation
+    key = f"{evaluation['run']}+{defense}"
+    runs.setdefault(key, {**runs[evaluation["run"]], "hash": key, "test_defense": defense})
+    return {**evaluation, "run": key, "options": canonical(options)}
 
 
 def flat(config: dict[str, Any]) -> dict[str, Any]:
@@ -79,8 +96,9 @@ def flat(config: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def base_method(defense: str) -> str:
-    return "SAC" if defense == "none" else f"SAC-TIRL-{defense.upper()}"
+def base_method(run: dict[str, Any]) -> str:
+    """The paper's row label of a run (with its test-time denoiser, if any): SAC, SAC-TIRL-VQ, SAC-SA, ..."""
+    return method_name(TrainConfig.from_json(run["config"]), run["test_defense"])
 
 
 def method_labels(runs: dict[str, dict[str, Any]]) -> dict[str, tuple[str, tuple]]:
@@ -89,10 +107,10 @@ def method_labels(runs: dict[str, dict[str, Any]]) -> dict[str, tuple[str, tuple
     groups: dict[tuple, dict[str, Any]] = {}
     for r in runs.values():
         f = flat(r["config"])
-        groups.setdefault((r["env"], base_method(r["defense"]), tuple(sorted(f.items()))), f)
+        groups.setdefault((r["env"], base_method(r), tuple(sorted(f.items()))), f)
     labels = {}
     for h, r in runs.items():
-        mine, base = flat(r["config"]), base_method(r["defense"])
+        mine, base = flat(r["config"]), base_method(r)
         rivals = [f for (env, b, _), f in groups.items() if (env, b) == (r["env"], base)]
         differ = [k for k in mine if any(f.get(k) != mine[k] for f in rivals)]
         label = base + (f" ({', '.join(f'{k}={mine[k]}' for k in differ)})" if differ else "")
@@ -226,8 +244,8 @@ def heading(text: str, level: int, fmt_name: str) -> str:
     return "#" * level + " " + text
 
 
-def render(results: Results, fmt_name: str = "md") -> str:
-    """The whole report as Markdown or LaTeX text."""
+def render(results: Results, fmt_name: str = "md", paper: bool = False) -> str:
+    """The whole report as Markdown or LaTeX text; with paper, the paper's table under each of ours."""
     parts = [heading("Results (mean ± std over seeds; bold: within 5% of the column's best)", 2, fmt_name)]
     for setting, rows in score_rows(results).items():
         columns = columns_of(rows)
@@ -235,6 +253,10 @@ def render(results: Results, fmt_name: str = "md") -> str:
         digits = digits_for(scores)
         parts.append(heading(setting.heading, 3, fmt_name))
         parts.append(table(scores, columns, fmt_name, digits))
+        quoted = PAPER.get((setting.env, setting.threat, setting.eps)) if paper else None
+        if quoted is not None:
+            parts.append(f"The paper, {quoted[0]} (MuJoCo v4, 2e5 steps, K = 3e5; its numbers, not ours):")
+            parts.append(table(quoted[1], [c for c in columns if c in ORDER], fmt_name, digits, format_quoted))
         parts.append("95% bootstrap CI of the mean over seeds:" if fmt_name == "md"
                      else r"\par 95\% bootstrap CI of the mean over seeds:\par")
         parts.append(table(ci_rows(rows), columns, fmt_name, digits, format_ci, highlight=False))
@@ -308,7 +330,7 @@ def training_curves(results: Results) -> dict[str, dict[str, dict[int, list[floa
     curves: dict[str, dict[str, dict[int, list[float]]]] = {}
     for r in sorted(results.runs.values(), key=lambda r: r["hash"]):
         path = Path(r["run_dir"]) / "evals.jsonl"
-        if not path.exists():
+        if r["test_defense"] is not None or not path.exists():  # a denoiser does not change the training
             continue
         points = curves.setdefault(r["env"], {}).setdefault(r["method"], {})
         for line in path.read_text().splitlines():

@@ -51,6 +51,9 @@ class TrainConfig:
     sa_eps: float | None = None  # its eps-ball radius (default with sa_reg > 0: the preset attack eps)
     sa_steps: int = 5  # its PGD steps per update
     sa_ramp: int | None = None  # steps to ramp the radius from 0 (default: a quarter of the post-warm-up steps)
+    atla_steps: int = 0  # PA-ATLA (tirl.agent.atla): PPO steps per director training; 0 is off
+    atla_eps: float | None = None  # its adversary's radius (default with atla_steps > 0: the preset attack eps)
+    atla_every: int | None = None  # steps between director trainings (default: a quarter of the post-warm-up steps)
     origin: str = "tirl"  # "tirl", or "sb3-sac" / "sb3-td3" for a model imported by `tirl sb3 import`
     sac: SACConfig = field(default_factory=SACConfig)
 
@@ -64,13 +67,14 @@ class TrainConfig:
             steps=p.train_steps if self.steps is None else self.steps,
             warmup_steps=p.warmup_steps if self.warmup_steps is None else self.warmup_steps,
         )
-        if not r.sa_reg > 0:
-            return r
-        return dataclasses.replace(
-            r,
-            sa_eps=p.attack_eps if r.sa_eps is None else r.sa_eps,
-            sa_ramp=max(r.steps - r.warmup_steps, 0) // 4 if r.sa_ramp is None else r.sa_ramp,
-        )
+        quarter = max(r.steps - r.warmup_steps, 0) // 4
+        if r.sa_reg > 0:
+            r = dataclasses.replace(r, sa_eps=p.attack_eps if r.sa_eps is None else r.sa_eps,
+                                    sa_ramp=quarter if r.sa_ramp is None else r.sa_ramp)
+        if r.atla_steps > 0:
+            r = dataclasses.replace(r, atla_eps=p.attack_eps if r.atla_eps is None else r.atla_eps,
+                                    atla_every=max(quarter, 1) if r.atla_every is None else r.atla_every)
+        return r
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -86,7 +90,25 @@ class TrainConfig:
         unknown = set(d) - known
         if unknown:
             raise UsageError(f"config has unknown keys {sorted(unknown)}")
-        return cls(sac=SACConfig(**sac), **d)
+        return cls(sac=SACConfig(**as_declared(SACConfig, sac)), **as_declared(cls, d))
+
+
+def as_declared(cls: type, values: dict[str, Any]) -> dict[str, Any]:
+    """Integers given for float fields as floats, so `sa_reg: 0` and the default 0.0 are one config (and hash)."""
+    floats = {f.name for f in dataclasses.fields(cls) if f.type in ("float", "float | None")}
+    return {k: float(v) if k in floats and isinstance(v, int) and not isinstance(v, bool) else v
+            for k, v in values.items()}
+
+
+def method_name(config: TrainConfig, defense: str | None) -> str:
+    """The paper's row label: SAC, SAC-TIRL-BDR, SAC-TIRL-VQ, SAC-TIRL-AED, ...; SAC-SA, SAC-TIRL-VQ+SA with
+    the SA regularizer, SAC-PA-ATLA with PA-ATLA; SB3-SAC, SB3-SAC-TIRL-VQ, ... for imported models."""
+    base = "SAC" if config.origin == "tirl" else config.origin.upper()
+    parts = [] if config.defense == "none" else [config.defense.upper()]
+    if defense is not None:
+        parts.append(defense.upper() if defense in ("aed", "vaed") else Path(defense).name)
+    sa = (["SA"] if config.sa_reg > 0 else []) + (["PA-ATLA"] if config.atla_steps > 0 else [])
+    return f"{base}-TIRL-" + "+".join(parts + sa) if parts else "-".join([base, *sa])
 
 
 def build_agent(config: TrainConfig) -> tuple[SAC, Normalizer]:

@@ -1,5 +1,7 @@
 """The training loop (paper Algorithm 1): act on T(s), store, update SAC and the transformation.
 
+With PA-ATLA (tirl.agent.atla) the agent acts on, and stores, the adversary's s~ instead of s.
+
 Normalizer statistics update during warm-up and freeze at its end (`norm_freeze="warmup"`, the
 default) or a given step, so BDR bins and the VQ codebook live in a fixed frame; `"never"` keeps the
 official code's ever-drifting statistics. The VQ codebook is initialised from the standardized
@@ -19,6 +21,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from tirl.agent import atla
 from tirl.agent.replay import ReplayBuffer
 from tirl.agent.sa import SARegularizer, validate_settings
 from tirl.agent.sac import SAC
@@ -43,6 +46,7 @@ def validate(config: TrainConfig) -> None:
     if config.norm_freeze not in ("warmup", "never") and not config.norm_freeze.isdigit():
         raise UsageError(f"--norm-freeze must be 'warmup', 'never' or a step number, got {config.norm_freeze!r}")
     validate_settings(config.sa_reg, config.sa_eps, config.sa_steps, config.sa_ramp)
+    atla.validate_settings(config.atla_steps, config.atla_eps, config.atla_every)
 
 
 def sa_regularizer(config: TrainConfig) -> SARegularizer | None:
@@ -50,6 +54,13 @@ def sa_regularizer(config: TrainConfig) -> SARegularizer | None:
     if config.sa_reg == 0:
         return None
     return SARegularizer(config.sa_reg, config.sa_eps, config.warmup_steps, config.sa_ramp, config.sa_steps)
+
+
+def adversary(config: TrainConfig) -> atla.PAATLA | None:
+    """The run's PA-ATLA adversary, None without --pa-atla; first trained at the end of warm-up."""
+    if config.atla_steps == 0:
+        return None
+    return atla.PAATLA(config.atla_eps, max(config.warmup_steps, 1), config.atla_every, config.atla_steps, config.seed)
 
 
 def freeze_step(config: TrainConfig) -> float:
@@ -101,11 +112,13 @@ class Trainer:
         self.best_eval = -math.inf
         self.writer = None
         self.sa = sa_regularizer(config)
+        self.adversary = adversary(config)
 
     def state(self) -> dict[str, Any]:
+        extra = {} if self.adversary is None else {"atla": self.adversary.state_dict()}
         return {**agent_state(self.agent, self.normalizer),
                 "progress": {"step": self.step, "episodes": self.episodes, "best_eval": self.best_eval},
-                "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state}}
+                "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state}, **extra}
 
     def checkpoint(self) -> None:
         self.run.save_checkpoint(self.step, self.state(), self.replay)
@@ -118,9 +131,15 @@ class Trainer:
         self.step, self.episodes, self.best_eval = progress["step"], progress["episodes"], progress["best_eval"]
         torch.set_rng_state(state["rng"]["torch"])
         self.rng.bit_generator.state = state["rng"]["numpy"]
+        if self.adversary is not None and "atla" in state:
+            self.adversary.load_state_dict(state["atla"], self.agent.obs_dim, self.agent.act_dim)
 
     def normalize(self, obs: np.ndarray) -> torch.Tensor:
         return as_batch(self.normalizer(obs))
+
+    def observe(self, obs: np.ndarray) -> np.ndarray:
+        """The observation the agent acts on and stores: attacked by the PA-ATLA adversary, if any."""
+        return obs if self.adversary is None else self.adversary.observe(self.agent, self.normalizer, obs)
 
     def sample(self) -> list[torch.Tensor]:
         obs, act, rew, next_obs, term = self.replay.sample(self.config.sac.batch_size, self.rng)
@@ -128,46 +147,75 @@ class Trainer:
 
     def train(self, stop_at_return: float | None = None) -> dict[str, Any]:
         """Run until config.steps (or until a periodic evaluation reaches stop_at_return)."""
+        self.begin()
+        reached = False
+        try:
+            while self.step < self.config.steps and not reached:
+                self.interact(self.explore(self.seen))
+                if self.step >= self.config.warmup_steps:
+                    self.metrics = self.update()
+                reached = self.bookkeep(stop_at_return)
+        finally:
+            self.close()
+        return self.summary()
+
+    def begin(self) -> None:
+        """Open the TensorBoard writer, the progress bar and the first episode (a start or a resume)."""
         from torch.utils.tensorboard import SummaryWriter
 
         cfg = self.config
         self.writer = SummaryWriter(str(self.run.path / "tb"), purge_step=self.step)
-        obs, _ = self.env.reset(seed=cfg.seed + self.episodes)
-        ep_return, t0, start = 0.0, time.perf_counter(), self.step
-        bar = tqdm(total=cfg.steps, initial=self.step, disable=not self.progress, unit="step",
-                   dynamic_ncols=True, desc=f"{cfg.env_id} {cfg.defense}")
-        metrics: dict[str, torch.Tensor] = {}
-        reached = False
-        try:
-            while self.step < cfg.steps and not reached:
-                action = self.explore(obs)
-                next_obs, r, term, trunc, _ = self.env.step(action)
-                check_finite(next_obs, self.step)
-                self.replay.add(obs, action, r, next_obs, term)
-                self.normalizer.update(obs)
-                ep_return += float(r)
-                obs = next_obs
-                self.step += 1
-                if term or trunc:
-                    self.episode_done(ep_return)
-                    obs, _ = self.env.reset(seed=cfg.seed + self.episodes)
-                    ep_return = 0.0
-                if self.step >= freeze_step(cfg) and not self.normalizer.frozen:
-                    self.normalizer.freeze()
-                if self.step >= cfg.warmup_steps:
-                    metrics = self.update()
-                if self.step % 1000 == 0:
-                    self.log(metrics, bar, time.perf_counter() - t0, self.step - start)
-                if self.step % cfg.eval_every == 0 or self.step == cfg.steps:
-                    reached = self.periodic_eval(stop_at_return)
-                if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps or reached:
-                    self.checkpoint()
-        finally:
-            bar.close()
-            self.writer.close()
-        elapsed = time.perf_counter() - t0
-        return {"steps": self.step, "wall_s": elapsed, "steps_per_s": (self.step - start) / max(elapsed, 1e-9),
-                "best_eval": self.best_eval}
+        self.obs, _ = self.env.reset(seed=cfg.seed + self.episodes)
+        self.seen = self.observe(self.obs)
+        self.ep_return, self.t0, self.start_step, self.metrics = 0.0, time.perf_counter(), self.step, {}
+        self.bar = tqdm(total=cfg.steps, initial=self.step, disable=not self.progress, unit="step",
+                        dynamic_ncols=True, desc=f"{cfg.env_id} {cfg.defense} s{cfg.seed}")
+
+    def interact(self, action: np.ndarray) -> None:
+        """One environment step: store the transition, update the normalizer, start a new episode at an end."""
+        next_obs, r, term, trunc, _ = self.env.step(action)
+        check_finite(next_obs, self.step)
+        seen_next = self.observe(next_obs)
+        self.replay.add(self.seen, action, r, seen_next, term)
+        self.normalizer.update(self.obs)
+        self.ep_return += float(r)
+        self.obs, self.seen = next_obs, seen_next
+        self.step += 1
+        if term or trunc:
+            self.episode_done(self.ep_return)
+            self.obs, _ = self.env.reset(seed=self.config.seed + self.episodes)
+            self.seen = self.observe(self.obs)
+            self.ep_return = 0.0
+        if self.step >= freeze_step(self.config) and not self.normalizer.frozen:
+            self.normalizer.freeze()
+
+    def reads_agent(self) -> bool:
+        """Whether this step evaluates or checkpoints the agent."""
+        cfg = self.config
+        return self.step % cfg.eval_every == 0 or self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps
+
+    def bookkeep(self, stop_at_return: float | None) -> bool:
+        """After the update: adversary refresh, logs, evaluation and checkpoint due at this step;
+        True once an evaluation reaches stop_at_return (the run then checkpoints and stops)."""
+        cfg, reached = self.config, False
+        if self.adversary is not None and self.adversary.due(self.step):
+            self.adversary.refresh(self.agent, self.normalizer, cfg.env_id)
+        if self.step % 1000 == 0:
+            self.log(self.metrics, self.bar, time.perf_counter() - self.t0, self.step - self.start_step)
+        if self.step % cfg.eval_every == 0 or self.step == cfg.steps:
+            reached = self.periodic_eval(stop_at_return)
+        if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps or reached:
+            self.checkpoint()
+        return reached
+
+    def close(self) -> None:
+        self.bar.close()
+        self.writer.close()
+
+    def summary(self) -> dict[str, Any]:
+        elapsed = time.perf_counter() - self.t0
+        return {"steps": self.step, "wall_s": elapsed,
+                "steps_per_s": (self.step - self.start_step) / max(elapsed, 1e-9), "best_eval": self.best_eval}
 
     def explore(self, obs: np.ndarray) -> np.ndarray:
         if self.step < self.config.warmup_steps:
@@ -175,14 +223,7 @@ class Trainer:
         return self.agent.act(self.normalize(obs[None]), deterministic=False)[0, 0].numpy()
 
     def update(self) -> dict[str, torch.Tensor]:
-        transform = self.agent.transform
-        if self.step == self.config.warmup_steps or (self.step == 1 and self.config.warmup_steps == 0):
-            transform.initialize(self.normalize(self.replay.states())[0])
-        s, a, r, s2, term = self.sample()
-        regularizer = None if self.sa is None else self.sa.at(self.agent.actor, transform, self.step)
-        metrics = self.agent.update(s, a, r, s2, term, regularizer)
-        metrics.update(transform.learn(s[0]))
-        return metrics
+        return update(self.agent, [self])
 
     def episode_done(self, ep_return: float) -> None:
         self.episodes += 1
@@ -205,6 +246,18 @@ class Trainer:
         self.writer.add_scalar("eval/return", mean, self.step)
         self.run.log_eval({"step": self.step, "mean": mean, "returns": returns})
         return stop_at_return is not None and mean >= stop_at_return
+
+
+def update(agent: SAC, members: list[Trainer]) -> dict[str, torch.Tensor]:
+    """One SAC update of agent (ensemble member i = members[i]) on a batch from each member's replay."""
+    first, transform = members[0], agent.transform
+    if first.step == first.config.warmup_steps or (first.step == 1 and first.config.warmup_steps == 0):
+        transform.initialize(first.normalize(first.replay.states())[0])
+    s, a, r, s2, term = (torch.cat(parts) for parts in zip(*(m.sample() for m in members)))
+    regularizer = None if first.sa is None else first.sa.at(agent.actor, transform, first.step)
+    metrics = agent.update(s, a, r, s2, term, regularizer)
+    metrics.update(transform.learn(s[0]))
+    return metrics
 
 
 def start(config: TrainConfig, out: Path, progress: bool = True) -> Trainer:

@@ -247,7 +247,11 @@ class PAAD(Attack):
             state = train_director(victim, context, self.eps, self.pgd, self.config, steps)
             if path is not None:
                 save_torch(path, {"director": state})
-        director = Director(context.normalizer.dim, victim.actor.act_dim, self.config)
+        self.use(state, context.normalizer.dim, victim.actor.act_dim)
+
+    def use(self, state: dict[str, torch.Tensor], obs_dim: int, act_dim: int) -> None:
+        """Attack with a trained director's state_dict (from prepare, a cache, or a PA-ATLA checkpoint)."""
+        director = Director(obs_dim, act_dim, self.config)
         director.load_state_dict(state)
         self.director = director.eval().requires_grad_(False)
 

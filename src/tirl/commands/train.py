@@ -23,6 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vq-mode", default="kmeans", choices=VQ_MODES)
     p.add_argument("--steps", type=int, help="environment steps (default: paper preset)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", help="several seeds (1-5 or 1,3,7) trained in one process as a batched ensemble; "
+                                   "one run directory each (under --out if given)")
     p.add_argument("--warmup", type=int, help="uniform-random steps before updates (default: preset)")
     p.add_argument("--norm-freeze", default="warmup",
                    help="when normalizer statistics stop updating: 'warmup' (end of warm-up), a step, or 'never'")
@@ -32,11 +34,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sa-steps", type=int, default=5, help="PGD steps per update for the SA regularizer")
     p.add_argument("--sa-ramp", type=int, help="steps to ramp the SA radius from 0 after warm-up "
                                                 "(default: a quarter of the post-warm-up steps)")
+    p.add_argument("--pa-atla", action="store_true",
+                   help="PA-ATLA: train against a PA-AD adversary retrained during training (costly; see --atla-steps)")
+    p.add_argument("--atla-steps", type=int, default=20_000,
+                   help="PPO steps per adversary training with --pa-atla (about 550 steps/s on 2 cores)")
+    p.add_argument("--atla-eps", type=float, help="PA-ATLA adversary radius (default: the preset attack eps)")
+    p.add_argument("--atla-every", type=int, help="steps between adversary trainings "
+                                                  "(default: a quarter of the post-warm-up steps)")
     p.add_argument("--eval-every", type=int, default=10_000)
     p.add_argument("--checkpoint-every", type=int, default=10_000)
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
     p.add_argument("--out", type=Path, help="run directory (default: runs/<env>-<defense>-s<seed>)")
-    p.add_argument("--resume", type=Path, metavar="DIR", help="continue the run in DIR from its last checkpoint")
+    p.add_argument("--resume", type=Path, nargs="+", metavar="DIR",
+                   help="continue the run in DIR from its last checkpoint (several: as one ensemble)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_train)
 
@@ -47,12 +57,19 @@ def cmd_train(args: argparse.Namespace) -> int:
     from tirl import train as training
     from tirl.presets import preset
     from tirl.run import TrainConfig
+    from tirl.seeds import parse_seeds, resume_seeds, start_seeds
 
     torch.set_num_threads(args.threads)
+    if args.resume is not None and len(args.resume) > 1:
+        return report(resume_seeds(args.resume, steps=args.steps, progress=not args.no_progress).train())
     if args.resume is not None:
-        trainer = training.resume(args.resume, steps=args.steps, progress=not args.no_progress)
+        trainer = training.resume(args.resume[0], steps=args.steps, progress=not args.no_progress)
     else:
         preset(args.env)
+        if args.pa_atla and args.atla_steps < 1:
+            raise UsageError(f"--atla-steps must be >= 1 with --pa-atla, got {args.atla_steps}")
+        if not args.pa_atla and (args.atla_eps is not None or args.atla_every is not None):
+            raise UsageError("--atla-eps and --atla-every need --pa-atla")
         if args.defense not in DEFENSES:
             raise UsageError(f"unknown defense {args.defense!r}; valid: {', '.join(DEFENSES)}")
         config = TrainConfig(env_id=args.env, defense=args.defense, bin_width=args.bin_width,
@@ -60,10 +77,21 @@ def cmd_train(args: argparse.Namespace) -> int:
                              steps=args.steps, seed=args.seed, warmup_steps=args.warmup,
                              norm_freeze=str(args.norm_freeze), eval_every=args.eval_every,
                              checkpoint_every=args.checkpoint_every, sa_reg=args.sa_reg, sa_eps=args.sa_eps,
-                             sa_steps=args.sa_steps, sa_ramp=args.sa_ramp)
-        sa = "-sa" if args.sa_reg else ""
+                             sa_steps=args.sa_steps, sa_ramp=args.sa_ramp,
+                             atla_steps=args.atla_steps if args.pa_atla else 0, atla_eps=args.atla_eps,
+                             atla_every=args.atla_every)
+        sa = ("-sa" if args.sa_reg else "") + ("-pa-atla" if args.pa_atla else "")
+        if args.seeds is not None:
+            seeds = parse_seeds(args.seeds)
+            outs = [(args.out or Path("runs")) / f"{args.env}-{args.defense}{sa}-s{seed}" for seed in seeds]
+            return report(start_seeds(config, seeds, outs, progress=not args.no_progress).train())
         out = args.out or Path("runs") / f"{args.env}-{args.defense}{sa}-s{args.seed}"
         trainer = training.start(config, out, progress=not args.no_progress)
-    summary = trainer.train()
-    print(json.dumps({"run": str(trainer.run.path), **summary}))
+    return report([{"run": str(trainer.run.path), **trainer.train()}])
+
+
+def report(summaries: list[dict]) -> int:
+    """One JSON line per trained run."""
+    for summary in summaries:
+        print(json.dumps(summary))
     return 0

@@ -25,6 +25,8 @@ WATCH_S = 0.5
 
 
 class Backend(Protocol):
+    workers: int  # jobs it runs at once; the scheduler submits no more than that
+
     def submit(self, job: Any, db: str) -> Any: ...
 
     def wait(self, handles: list[Any], timeout: float) -> list[tuple[Any, tuple[str, str]]]: ...
@@ -51,6 +53,7 @@ class LocalBackend:
     """A pool of `workers` processes on this machine, forked from a fresh server that imported the job code once."""
 
     def __init__(self, workers: int = 1):
+        self.workers = workers
         context = multiprocessing.get_context("forkserver")
         context.set_forkserver_preload(PRELOAD)
         self.pool = futures.ProcessPoolExecutor(workers, mp_context=context, initializer=watch_runner,
@@ -74,6 +77,7 @@ class RayBackend:
     """Each job one Ray task with one CPU; joins the cluster at address, or starts a local Ray with `workers` CPUs."""
 
     def __init__(self, workers: int = 1, address: str | None = None):
+        self.workers = workers
         try:
             import ray
         except ModuleNotFoundError:

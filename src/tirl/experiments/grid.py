@@ -5,9 +5,12 @@
     defenses:                         # defense -> hyperparameters (a list is swept; omitted: preset)
       none: {}
       bdr: {bin_width: [0.05, 0.1]}
-      vq: {codebook_size: 1000}
+      vq: {codebook_size: 1000, sa_reg: [0, 0.5]}   # sa_reg > 0: TIRL + SA (tirl.agent.sa)
+    # a defense may also list variants, each swept on its own: none: [{}, {sa_reg: 0.5}, {atla_steps: 20000}]
     seeds: [0, 1]
     train: {steps: 300, warmup_steps: 100}     # TrainConfig keys (null: the env preset)
+    denoisers: [aed, vaed]            # fitted to each plain SAC run; evaluated as SAC-TIRL-AED/VAED
+                                      # (or {aed: {epochs: 30}}: DenoiserConfig settings per denoiser)
     evaluate:
       attacks: [random, action-diff]
       eps: [0.3]                      # or {env: [...]}; omitted: each env's preset eps
@@ -18,7 +21,8 @@
     threads: 1                        # torch threads per job
 
 Every training job is identified by the hash of its resolved TrainConfig, so the same cell in two
-grids is one run. An evaluation job is (run, attack) over every threat x eps cell; the clean
+grids is one run. A denoiser job fits TIRL-AED or TIRL-VAED to a finished run's replay buffer. An
+evaluation job is (run, test-time denoiser or none, attack) over every threat x eps cell; the clean
 ("natural") arm is a job of its own. `run_grid` schedules jobs on a backend as their dependencies
 finish; jobs already done in the database are skipped, so re-running a grid resumes it.
 """
@@ -41,8 +45,12 @@ from tirl.experiments.store import DONE, FAILED, Store, canonical, claim_live
 from tirl.presets import PRESETS, preset
 
 NATURAL = "natural"
-DEFENSE_PARAMS = {"none": (), "bdr": ("bin_width", "bdr_mode"), "vq": ("codebook_size", "vq_mode")}
-TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "evaluate", "threads")
+SA, ATLA = ("sa_reg", "sa_eps", "sa_steps"), ("atla_steps", "atla_eps", "atla_every")
+ROBUST_TRAINING = SA + ATLA  # SAC-SA's regularizer and PA-ATLA's adversary, combinable with any defense
+DEFENSE_PARAMS = {"none": ROBUST_TRAINING, "bdr": ("bin_width", "bdr_mode", *ROBUST_TRAINING),
+                  "vq": ("codebook_size", "vq_mode", *ROBUST_TRAINING)}
+TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "denoisers", "evaluate", "threads")
+DENOISERS = ("aed", "vaed")  # test-time defenses fitted after training (tirl.denoiser)
 FIXED_TRAIN_KEYS = ("env_id", "defense", "seed")  # set by the grid's axes, not by `train:`
 EVAL_KEYS = ("attacks", "eps", "threats", "episodes", "max_steps", "seed", "options", "budget")
 PGD_OPTIONS = ("steps", "step_size", "restarts", "keep_best", "pre_squash", "random_start")
@@ -66,13 +74,31 @@ class TrainJob:
     @property
     def label(self) -> str:
         c = self.config
-        params = " ".join(f"{k}={c[k]}" for k in DEFENSE_PARAMS[c["defense"]])
+        off = (SA if not c["sa_reg"] else ()) + (ATLA if not c.get("atla_steps") else ())
+        params = " ".join(f"{k}={c[k]}" for k in DEFENSE_PARAMS[c["defense"]] if c[k] is not None and k not in off)
         return f"train {c['env_id']} {c['defense']}{' ' + params if params else ''} seed={c['seed']}"
 
 
 @dataclass
+class DenoiserJob:
+    """Fit one denoiser (aed or vaed) to a finished run's replay buffer, into RUN/denoisers/."""
+
+    hash: str
+    run: str  # the training job's hash
+    run_dir: str
+    defense: str
+    options: str  # canonical JSON of the DenoiserConfig settings besides its kind
+    threads: int = 1
+    deps: tuple[str, ...] = ()
+
+    @property
+    def label(self) -> str:
+        return f"denoiser {Path(self.run_dir).name} {self.defense}"
+
+
+@dataclass
 class EvalJob:
-    """Evaluate one run under one attack at every (threat, eps) cell; natural is its own job."""
+    """Evaluate one run (with its own T, or a denoiser) under one attack at every (threat, eps) cell."""
 
     hash: str
     run: str  # the training job's hash
@@ -91,7 +117,8 @@ class EvalJob:
     @property
     def label(self) -> str:
         cells = ", ".join(f"{t} eps={e:g}" for t, e in self.cells)
-        return f"eval {Path(self.run_dir).name} {self.attack} ({cells})"
+        defense = self.settings.get("defense")
+        return f"eval {Path(self.run_dir).name}{'+' + defense if defense else ''} {self.attack} ({cells})"
 
 
 @dataclass
@@ -100,16 +127,25 @@ class Plan:
 
     name: str
     train: list[TrainJob] = field(default_factory=list)
+    denoise: list[DenoiserJob] = field(default_factory=list)
     evaluate: list[EvalJob] = field(default_factory=list)
 
     @property
-    def jobs(self) -> list[TrainJob | EvalJob]:
-        return [*self.train, *self.evaluate]
+    def jobs(self) -> list[TrainJob | DenoiserJob | EvalJob]:
+        return [*self.train, *self.denoise, *self.evaluate]
 
 
 def digest(obj: Any) -> str:
     """A stable 16-hex-digit hash of a JSON-able object."""
     return hashlib.sha256(canonical(obj).encode()).hexdigest()[:16]
+
+
+OFF_BY_DEFAULT = {"atla_steps": 0, "atla_eps": None, "atla_every": None}  # TrainConfig keys added later
+
+
+def config_digest(config: dict[str, Any]) -> str:
+    """A training config's hash; features added later are left out while off, so old runs keep their hash."""
+    return digest({k: v for k, v in config.items() if not (k in OFF_BY_DEFAULT and v == OFF_BY_DEFAULT[k])})
 
 
 def load(path: Path) -> dict[str, Any]:
@@ -169,26 +205,52 @@ def expand(path: Path, root: Path) -> Plan:
     base = dict(grid.get("train") or {})
     check_keys(f"{where}: train", base, train_keys())
     settings = eval_settings(where, grid.get("evaluate") or {})
+    denoisers = denoiser_settings(where, grid.get("denoisers") or {})
     plan = Plan(str(name))
-    for env, (defense, params) in itertools.product(envs, defense_cells(where, grid["defenses"])):
-        for seed in seeds:
+    cells = list(itertools.product(envs, defense_cells(where, grid["defenses"])))
+    for seed in seeds:  # seed-major: a grid stopped early has every method at its first seeds
+        for env, (defense, params) in cells:
             job = train_job(where, {**base, **params, "env_id": env, "defense": defense, "seed": seed},
                             Path(root) / str(name), threads)
             plan.train.append(job)
-            plan.evaluate += eval_jobs(job, settings, eps_for(where, settings["eps"], env), threads)
+            eps = eps_for(where, settings["eps"], env)
+            plan.evaluate += eval_jobs(job, settings, eps, threads)
+            plain = defense == "none" and not job.config["sa_reg"] and not job.config["atla_steps"]
+            for denoiser, options in denoisers.items() if plain else ():
+                fit = DenoiserJob(digest({"run": job.hash, "denoiser": denoiser, "options": options}), job.hash,
+                                  job.run_dir, denoiser, canonical(options), threads, (job.hash,))
+                plan.denoise.append(fit)
+                plan.evaluate += eval_jobs(job, settings, eps, threads, fit)
     return dedupe(plan)
+
+
+def denoiser_settings(where: str, given: Any) -> dict[str, dict[str, Any]]:
+    """The `denoisers:` entry (a list of names, or name -> DenoiserConfig settings) as name -> settings."""
+    from tirl.denoiser import DEFENSE_KIND, DenoiserConfig
+
+    named = dict.fromkeys(as_list(f"{where}: denoisers", given, str), None) if not isinstance(given, dict) else given
+    check_keys(f"{where}: denoisers", named, DENOISERS)
+    valid = [f.name for f in dataclasses.fields(DenoiserConfig) if f.name != "kind"]
+    for defense, options in named.items():
+        check_keys(f"{where}: denoisers.{defense}", options or {}, valid)
+        try:
+            DenoiserConfig(kind=DEFENSE_KIND[defense], **(options or {})).validate()
+        except UsageError as e:
+            raise UsageError(f"{where}: denoisers.{defense}: {e}") from None
+    return {defense: dict(options or {}) for defense, options in named.items()}
 
 
 def defense_cells(where: str, defenses: Any) -> list[tuple[str, dict[str, Any]]]:
     """(defense, hyperparameters) for every point of each defense's sweep, in file order."""
     check_keys(f"{where}: defenses", defenses, tuple(DEFENSE_PARAMS))
     cells = []
-    for defense, params in defenses.items():
-        params = params or {}
-        check_keys(f"{where}: defenses.{defense}", params, DEFENSE_PARAMS[defense])
-        axes = {k: v if isinstance(v, list) else [v] for k, v in params.items()}
-        for values in itertools.product(*axes.values()):
-            cells.append((defense, dict(zip(axes, values))))
+    for defense, variants in defenses.items():
+        for params in variants if isinstance(variants, list) else [variants]:  # a list: swept one by one
+            params = params or {}
+            check_keys(f"{where}: defenses.{defense}", params, DEFENSE_PARAMS[defense])
+            axes = {k: v if isinstance(v, list) else [v] for k, v in params.items()}
+            for values in itertools.product(*axes.values()):
+                cells.append((defense, dict(zip(axes, values))))
     return cells
 
 
@@ -209,7 +271,7 @@ def train_job(where: str, values: dict[str, Any], root: Path, threads: int) -> T
     except UsageError as e:
         raise UsageError(f"{where}: {e}") from None
     d = config.to_json()
-    h = digest(d)
+    h = config_digest(d)
     return TrainJob(h, d, str((root / f"{config.env_id}-{config.defense}-s{config.seed}-{h[:8]}").absolute()),
                     threads)
 
@@ -253,24 +315,30 @@ def eps_for(where: str, eps: Any, env: str) -> list[float]:
     return [float(v) for v in values]
 
 
-def eval_jobs(run: TrainJob, s: dict[str, Any], eps: list[float], threads: int) -> list[EvalJob]:
-    """The natural job and one job per attack (over threats x eps) for a training job."""
-    options = canonical({"seed": s["seed"], "max_steps": s["max_steps"], "budget": float(s["budget"]),
-                         "attack_options": s["options"]})
+def eval_jobs(run: TrainJob, s: dict[str, Any], eps: list[float], threads: int,
+              denoiser: DenoiserJob | None = None) -> list[EvalJob]:
+    """The natural job and one job per attack (over threats x eps) for a training job, or for the run
+    with a denoiser in front of its actor (after that denoiser's job)."""
+    options = {"seed": s["seed"], "max_steps": s["max_steps"], "budget": float(s["budget"]),
+               "attack_options": s["options"]}
+    if denoiser is not None:  # the denoiser job's hash: a refit with other settings is another cell
+        options.update(defense=denoiser.defense, denoiser=denoiser.hash)
+    options = canonical(options)
+    deps = (run.hash,) if denoiser is None else (run.hash, denoiser.hash)
     cells = {NATURAL: (("none", 0.0),)}
     cells.update({attack: tuple((t, e) for t in s["threats"] for e in eps) for attack in s["attacks"]})
     jobs = []
     for attack, attack_cells in cells.items():
         h = digest({"run": run.hash, "attack": attack, "cells": attack_cells, "episodes": s["episodes"],
                     "options": options})
-        jobs.append(EvalJob(h, run.hash, run.run_dir, attack, attack_cells, s["episodes"], options, threads,
-                            (run.hash,)))
+        jobs.append(EvalJob(h, run.hash, run.run_dir, attack, attack_cells, s["episodes"], options, threads, deps))
     return jobs
 
 
 def dedupe(plan: Plan) -> Plan:
     """Drop repeated jobs (a cell listed twice is one job)."""
     plan.train = list({j.hash: j for j in plan.train}.values())
+    plan.denoise = list({j.hash: j for j in plan.denoise}.values())
     plan.evaluate = list({j.hash: j for j in plan.evaluate}.values())
     return plan
 
@@ -285,33 +353,41 @@ def register(plan: Plan, store: Store) -> None:
                                           "params": json.dumps(params, sort_keys=True), "seed": c["seed"],
                                           "config": canonical(c), "run_dir": job.run_dir})
         dirs[job.hash] = job.run_dir
-    for job in plan.evaluate:
+    for job in [*plan.denoise, *plan.evaluate]:
         job.run_dir = dirs[job.run]
-        store.register_eval_job(job.hash, job.run, job.attack)
+        if isinstance(job, DenoiserJob):
+            store.register_denoiser(job.hash, job.run, job.defense)
+        else:
+            store.register_eval_job(job.hash, job.run, job.attack)
 
 
 def job_states(store: Store) -> dict[str, dict[str, Any]]:
     """hash -> runs or eval_jobs row, for every job in the database."""
-    return {row["hash"]: row for row in [*store.runs(), *store.eval_jobs()]}
+    return {row["hash"]: row for row in [*store.runs(), *store.denoisers(), *store.eval_jobs()]}
+
+
+PRIORITY = {EvalJob: 0, DenoiserJob: 1, TrainJob: 2}  # finish the runs trained before training more
 
 
 def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
-    """Run every job not yet done, each once its dependencies are; returns counts by outcome."""
+    """Run every job not yet done, each once its dependencies are, at most backend.workers at a time and
+    evaluations first, so results arrive run by run; returns counts by outcome."""
     register(plan, store)
     states = job_states(store)
     finished = {h for h, row in states.items() if row["status"] == "done"}
     todo = {j.hash: j for j in plan.jobs if j.hash not in finished}
     counts = {"skipped": len(plan.jobs) - len(todo), "done": 0, "failed": 0, "blocked": 0}
     failed: set[str] = set()
-    flying: dict[Any, TrainJob | EvalJob] = {}
+    flying: dict[Any, TrainJob | DenoiserJob | EvalJob] = {}
     retry_at: dict[str, float] = {}
     while todo or flying:
         now = time.monotonic()
-        for h, job in list(todo.items()):
+        for h, job in sorted(todo.items(), key=lambda item: PRIORITY[type(item[1])]):
             if any(d in failed for d in job.deps):
                 del todo[h]
                 counts["blocked"] += 1
-            elif all(d in finished for d in job.deps) and retry_at.get(h, 0.0) <= now:
+            elif (all(d in finished for d in job.deps) and retry_at.get(h, 0.0) <= now
+                  and len(flying) < backend.workers):
                 flying[backend.submit(job, str(store.path))] = todo.pop(h)
         if not flying:
             time.sleep(0.5)
@@ -346,9 +422,12 @@ def status_lines(plan: Plan, store: Store | None) -> list[str]:
     stored = {(r["run"], r["attack"], r["eps"], r["threat"], r["episodes"], r["options"])
               for r in (store.evaluations() if store is not None else [])}
     now = time.time()
-    lines = [f"grid {plan.name}: {len(plan.train)} training jobs, {len(plan.evaluate)} evaluation jobs"]
+    lines = [f"grid {plan.name}: {len(plan.train)} training jobs, "
+             + (f"{len(plan.denoise)} denoiser jobs, " if plan.denoise else "")
+             + f"{len(plan.evaluate)} evaluation jobs"]
     details = []
-    for kind, jobs in (("training", plan.train), ("evaluation", plan.evaluate)):
+    kinds = (("training", plan.train), ("denoiser", plan.denoise), ("evaluation", plan.evaluate))
+    for kind, jobs in (k for k in kinds if k[1] or k[0] != "denoiser"):
         counts = dict.fromkeys(("done", "running", "failed", "pending"), 0)
         for job in jobs:
             state = job_status(states.get(job.hash), now)

@@ -1,18 +1,20 @@
 """What one grid job does, as a plain function of (job spec, database path) that any backend can call.
 
 A job claims its row, keeps a heartbeat while it works, and records its result in one transaction.
-Training resumes the run's newest checkpoint; evaluation skips the cells already stored, so a job
+Training resumes the run's newest checkpoint; a denoiser job refits from the replay buffer (its file
+is written atomically); evaluation skips the cells already stored, so a job
 killed half-way and run again redoes only what is missing and never stores a cell twice.
 """
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
-from tirl.experiments.grid import NATURAL, EvalJob, TrainJob, digest
+from tirl.experiments.grid import NATURAL, DenoiserJob, EvalJob, TrainJob, config_digest
 from tirl.experiments.store import CLAIMED, DONE, FAILED, Store, owner_id
 
 HEARTBEAT_S = 5.0
@@ -44,12 +46,15 @@ def one_line(error: BaseException) -> str:
     return f"{type(error).__name__}: {text[0][:300] if text else ''}"
 
 
-def run_job(job: TrainJob | EvalJob, db: str) -> tuple[str, str]:
+TABLES = {TrainJob: "runs", DenoiserJob: "denoisers", EvalJob: "eval_jobs"}
+
+
+def run_job(job: TrainJob | DenoiserJob | EvalJob, db: str) -> tuple[str, str]:
     """Claim, run and record one job: (DONE | FAILED | BUSY, a short message)."""
     import torch
 
     store, owner = Store(db), owner_id()
-    table = "runs" if isinstance(job, TrainJob) else "eval_jobs"
+    table = TABLES[type(job)]
     outcome = store.claim(table, job.hash, owner)
     if outcome != CLAIMED:
         return outcome, " (already done)" if outcome == DONE else ""
@@ -57,7 +62,8 @@ def run_job(job: TrainJob | EvalJob, db: str) -> tuple[str, str]:
     t0 = time.perf_counter()
     with Heartbeat(store, table, job.hash, owner):
         try:
-            facts = train(job) if isinstance(job, TrainJob) else evaluate(job, store)
+            work = {TrainJob: train, DenoiserJob: fit_denoiser}.get(type(job))
+            facts = work(job) if work is not None else evaluate(job, store)
         except Exception as e:
             store.finish(table, job.hash, owner, error=one_line(e))
             return FAILED, one_line(e)
@@ -74,7 +80,7 @@ def train(job: TrainJob) -> dict[str, Any]:
     path = Path(job.run_dir)
     run = RunDir(path)
     if run.exists():
-        if digest(run.config().to_json()) != job.hash:
+        if config_digest(run.config().to_json()) != job.hash:
             raise UsageError(f"{path} holds a run with another config than this grid cell")
         trainer = training.resume(path, progress=False)
     else:
@@ -87,6 +93,16 @@ def train(job: TrainJob) -> dict[str, Any]:
     return facts
 
 
+def fit_denoiser(job: DenoiserJob) -> dict[str, Any]:
+    """Train the run's denoiser with the paper's settings (tirl.denoiser defaults); its wall time."""
+    from tirl.denoiser import DEFENSE_KIND, DenoiserConfig, train_denoiser
+
+    t0 = time.perf_counter()
+    config = DenoiserConfig(kind=DEFENSE_KIND[job.defense], **json.loads(job.options))
+    train_denoiser(Path(job.run_dir), config, progress=False)
+    return {"wall_s": time.perf_counter() - t0}
+
+
 def evaluate(job: EvalJob, store: Store) -> dict[str, Any]:
     """Evaluate the cells of job not yet in the database, storing each as soon as it is done."""
     from tirl.evaluate import EvalSettings, Subject, attacked_arm, load_run, save_arm, validate
@@ -97,11 +113,12 @@ def evaluate(job: EvalJob, store: Store) -> dict[str, Any]:
         return {}
     s = job.settings
     path = Path(job.run_dir)
-    with Subject.open(path, load_run(path, None), job.episodes, s["seed"]) as subject:
+    defense = s.get("defense")
+    with Subject.open(path, load_run(path, defense), job.episodes, s["seed"]) as subject:
         for threat, eps in todo:
             settings = EvalSettings(attacks=(job.attack,), eps=eps, threats=(threat,), episodes=job.episodes,
-                                    seed=s["seed"], options=s["attack_options"], budget=s["budget"],
-                                    max_steps=s["max_steps"])
+                                    seed=s["seed"], defense=defense, options=s["attack_options"],
+                                    budget=s["budget"], max_steps=s["max_steps"])
             t0 = time.perf_counter()
             if job.attack == NATURAL:
                 arm = subject.natural(settings.max_steps)

@@ -2,6 +2,7 @@
 
 Tables:
   runs         one training job per config hash: env, defense, params, seed, status, checkpoint, speed
+  denoisers    one denoiser-training job per (run, kind): TIRL-AED / TIRL-VAED fitted to a run's replay buffer
   eval_jobs    one evaluation job per (run, attack, settings): its status, for claims and `grid status`
   evaluations  one row per (run, attack, eps, threat, episodes, options): per-episode returns and diagnostics
 Every write is one `BEGIN IMMEDIATE` transaction on a fresh connection, so several processes (local
@@ -29,7 +30,7 @@ from tirl.errors import UsageError
 BUSY_MS = 60_000
 STALE_S = 120.0
 STATUSES = ("pending", "running", "done", "failed")
-JOB_TABLES = ("runs", "eval_jobs")
+JOB_TABLES = ("runs", "denoisers", "eval_jobs")
 CLAIMED, DONE, BUSY, FAILED = "claimed", "done", "busy", "failed"
 EVAL_KEY = ("run", "attack", "eps", "threat", "episodes", "options")
 EVAL_FIELDS = EVAL_KEY + ("returns", "lengths", "mean", "action_diff", "unchanged", "wall_s", "prepare_s")
@@ -51,6 +52,17 @@ CREATE TABLE IF NOT EXISTS runs (
   steps INTEGER,
   wall_s REAL,
   steps_per_s REAL,
+  updated REAL
+);
+CREATE TABLE IF NOT EXISTS denoisers (
+  hash TEXT PRIMARY KEY,
+  run TEXT NOT NULL REFERENCES runs(hash),
+  kind TEXT NOT NULL,
+  status TEXT NOT NULL DEFAULT 'pending' CHECK (status IN ('pending', 'running', 'done', 'failed')),
+  error TEXT,
+  owner TEXT,
+  heartbeat REAL,
+  wall_s REAL,
   updated REAL
 );
 CREATE TABLE IF NOT EXISTS eval_jobs (
@@ -183,6 +195,11 @@ class Store:
             db.execute("INSERT INTO eval_jobs (hash, run, attack, updated) VALUES (?, ?, ?, ?) "
                        "ON CONFLICT (hash) DO NOTHING", (hash_, run, attack, time.time()))
 
+    def register_denoiser(self, hash_: str, run: str, kind: str) -> None:
+        with self.transaction() as db:
+            db.execute("INSERT INTO denoisers (hash, run, kind, updated) VALUES (?, ?, ?, ?) "
+                       "ON CONFLICT (hash) DO NOTHING", (hash_, run, kind, time.time()))
+
     def claim(self, table: str, hash_: str, owner: str) -> str:
         """Take a job for owner: CLAIMED, or DONE (nothing to do), or BUSY (a live process holds it)."""
         assert table in JOB_TABLES
@@ -231,6 +248,9 @@ class Store:
 
     def runs(self) -> list[dict[str, Any]]:
         return self.query("SELECT * FROM runs ORDER BY hash")
+
+    def denoisers(self) -> list[dict[str, Any]]:
+        return self.query("SELECT * FROM denoisers ORDER BY hash")
 
     def eval_jobs(self) -> list[dict[str, Any]]:
         return self.query("SELECT * FROM eval_jobs ORDER BY hash")

@@ -1,0 +1,20 @@
+# RESULTS.md, InvertedPendulum-v5 at a reduced budget (the paper: 2e5 steps, K = 3e5): 8 methods x 5 seeds,
+# the paper's five attacks at eps 0.3, gray- and white-box, 50 paired episodes, RS/PA-AD at a quarter of
+# their default training budget. SAC-TIRL-AED/VAED are the SAC runs with a denoiser (`denoisers:`).
+# `tirl grid run grids/results-ip.yaml --workers 2 --db results/tirl.db --root runs/grid`, then
+# `tirl report --db results/tirl.db --env InvertedPendulum-v5`.
+name: results-ip
+envs: [InvertedPendulum-v5]
+defenses:
+  none: [{}, {sa_reg: 0.5}, {atla_steps: 10000}]  # SAC, SAC-SA, SAC-PA-ATLA (5 director trainings of 10k steps)
+  bdr: {}                                        # preset bW = 0.05
+  vq: {codebook_size: 5000, sa_reg: [0, 0.5]}    # K <= the states a 2e4-step run sees; and TIRL-VQ+SA
+seeds: [1, 2, 3, 4, 5]
+train: {steps: 20000}
+denoisers: [aed, vaed]                           # SAC-TIRL-AED, SAC-TIRL-VAED: fitted to each SAC run
+evaluate:
+  attacks: [random, action-diff, min-q, robust-sarsa, pa-ad]
+  threats: [gray, white]
+  episodes: 50
+  budget: 0.25
+threads: 1

@@ -1,0 +1,88 @@
+"""PA-ATLA (Sun et al. 2022): the agent trains against a PA-AD adversary that is retrained as it learns.
+
+Alternating training, as ATLA (Zhang et al. 2021) and PA-ATLA do it: at the end of warm-up and then
+every `every` steps, a PA-AD director (tirl.attacks.paad: PPO, `steps` environment steps) is trained
+against the current agent, white-box (through T, so TIRL + PA-ATLA faces an adversary that knows
+the transformation). Between refreshes the agent meets the environment through that frozen
+director's attack: it acts on s~ and stores s~ in the replay buffer, so actor and critic both learn
+in the state-adversarial MDP, where the agent never sees the true state. Each refresh starts a fresh
+PPO (the reference warm-starts its adversary). Budget flag: a refresh costs about `steps` / 550
+seconds on 2 CPU cores, and every environment step runs one PGD attack.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from tirl.agent.sac import SAC
+from tirl.attacks.base import AttackContext, Victim, check_budget
+from tirl.attacks.paad import PAAD
+from tirl.errors import UsageError
+from tirl.normalizer import Normalizer
+
+
+@dataclass
+class PAATLA:
+    """The adversary of one training run: its refresh schedule and the current PA-AD attack."""
+
+    eps: float
+    start: int  # first director training (the end of warm-up)
+    every: int  # agent steps between director trainings
+    steps: int  # director PPO steps per training
+    seed: int
+    attack: PAAD | None = field(default=None, init=False)
+    refreshes: int = field(default=0, init=False)
+
+    def due(self, step: int) -> bool:
+        return step >= self.start and (step - self.start) % self.every == 0
+
+    def make_attack(self) -> PAAD:
+        return PAAD(self.eps, director_steps=self.steps, seed=self.seed * 1000 + self.refreshes)
+
+    def refresh(self, agent: SAC, normalizer: Normalizer, env_id: str) -> None:
+        """Train a new director against the agent as it is now (the caller's RNG state is untouched)."""
+        attack = self.make_attack()
+        context = AttackContext(env_id, normalizer, cache_dir=None, seed=self.seed * 1000 + self.refreshes)
+        attack.prepare(victim(agent), context)
+        self.attack, self.refreshes = attack, self.refreshes + 1
+
+    def observe(self, agent: SAC, normalizer: Normalizer, obs: np.ndarray) -> np.ndarray:
+        """What the agent sees of a raw observation: the attacked one once a director exists."""
+        if self.attack is None:
+            return obs
+        s = torch.as_tensor(normalizer(np.asarray(obs)[None]))
+        s_adv = self.attack(victim(agent), s)
+        check_budget(s, s_adv, self.eps)
+        return normalizer.unnormalize(s_adv[0].numpy()).astype(obs.dtype)
+
+    def state_dict(self) -> dict[str, Any]:
+        director = {} if self.attack is None else self.attack.director.state_dict()
+        return {"refreshes": self.refreshes, "director": director}
+
+    def load_state_dict(self, state: dict[str, Any], obs_dim: int, act_dim: int) -> None:
+        self.refreshes = int(state["refreshes"])
+        if state["director"]:
+            self.refreshes -= 1  # the attack is rebuilt with the seed it was trained with
+            attack = self.make_attack()
+            attack.use(state["director"], obs_dim, act_dim)
+            self.attack, self.refreshes = attack, self.refreshes + 1
+
+
+def victim(agent: SAC) -> Victim:
+    """The agent as the adversary's white-box target."""
+    return Victim(agent.actor, agent.critic, agent.transform, threat="white")
+
+
+def validate_settings(steps: int, eps: float | None, every: int | None) -> None:
+    """Reject bad PA-ATLA settings with one clear line."""
+    if steps < 0:
+        raise UsageError(f"--atla-steps must be >= 0 (0: no PA-ATLA), got {steps}")
+    if eps is not None and not 0 <= eps < math.inf:
+        raise UsageError(f"--atla-eps must be a finite number >= 0, got {eps}")
+    if every is not None and every < 1:
+        raise UsageError(f"--atla-every must be >= 1, got {every}")

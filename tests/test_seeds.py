@@ -1,0 +1,108 @@
+"""Seeds trained as one batched ensemble: bitwise the plain trainer at E = 1, each seed its own run at E > 1."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import PENDULUM
+from tirl import train as training
+from tirl.agent.sac import SACConfig
+from tirl.cli import main
+from tirl.run import RunDir, TrainConfig, load_agent
+from tirl.seeds import SeedEnsemble, member_slice, parse_seeds, resume_seeds, start_seeds
+
+SMALL = TrainConfig(env_id=PENDULUM, steps=400, warmup_steps=200, eval_every=300, eval_episodes=1,
+                    checkpoint_every=200, replay_size=1000, sac=SACConfig(hidden=(32, 32), batch_size=32))
+COMMON = ["--threads", "1", "--no-progress"]
+
+
+def same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("config", [SMALL, dataclasses.replace(SMALL, defense="bdr", bin_width=0.1, sa_reg=0.5),
+                                    dataclasses.replace(SMALL, defense="vq", codebook_size=32)],
+                         ids=["sac", "bdr+sa", "vq"])
+def test_one_seed_ensemble_is_bitwise_the_plain_trainer(tmp_path: Path, config: TrainConfig) -> None:
+    torch.set_num_threads(1)
+    plain = training.start(dataclasses.replace(config, seed=4), tmp_path / "plain", progress=False)
+    plain.train()
+    ensemble = start_seeds(config, [4], [tmp_path / "ens"], progress=False)
+    ensemble.train()
+    member = ensemble.members[0]
+    assert same(member.agent.state_dict(), plain.agent.state_dict())
+    assert member.episodes == plain.episodes and member.best_eval == plain.best_eval
+    assert np.array_equal(member.replay.obs, plain.replay.obs)
+
+
+def test_each_seed_starts_as_its_separate_run_and_warms_up_identically(tmp_path: Path) -> None:
+    config = dataclasses.replace(SMALL, steps=200)  # warm-up (uniform actions), then one update at step 200
+    seeds = [1, 2, 3]
+    ensemble = start_seeds(config, seeds, [tmp_path / f"s{s}" for s in seeds], progress=False)
+    initial = {k: v.clone() for k, v in ensemble.agent.state_dict().items()}
+    ensemble.train()
+    for i, seed in enumerate(seeds):
+        alone = training.start(dataclasses.replace(config, seed=seed), tmp_path / f"alone{seed}", progress=False)
+        assert same(member_slice(initial, i, len(seeds), ("transform.",)), alone.agent.state_dict())
+        alone.train()
+        assert np.array_equal(ensemble.members[i].replay.act, alone.replay.act)  # the seed's own numpy stream
+        assert np.array_equal(ensemble.members[i].replay.obs, alone.replay.obs)  # and its own environment
+    assert not np.array_equal(ensemble.members[0].replay.act, ensemble.members[1].replay.act)
+
+
+def test_cli_seeds_train_resume_together_and_alone(tmp_path: Path, capsys) -> None:
+    base = ["train", "--env", PENDULUM, "--defense", "bdr", "--bin-width", "0.1", "--warmup", "200",
+            "--eval-every", "300", "--checkpoint-every", "200", *COMMON]
+    assert main([*base, "--seeds", "1-3", "--steps", "400", "--out", str(tmp_path)]) == 0
+    runs = [tmp_path / f"{PENDULUM}-bdr-s{s}" for s in (1, 2, 3)]
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [line["run"] for line in lines] == [str(r) for r in runs] and all(line["steps"] == 400 for line in lines)
+    agents = [load_agent(r)[0].actor.state_dict() for r in runs]
+    assert not same(agents[0], agents[1]) and [RunDir(r).config().seed for r in runs] == [1, 2, 3]
+    assert main(["train", "--resume", *map(str, runs), "--steps", "500", *COMMON]) == 0
+    assert [json.loads(line)["steps"] for line in capsys.readouterr().out.splitlines()] == [500] * 3
+    assert main(["train", "--resume", str(runs[1]), "--steps", "600", *COMMON]) == 0  # a member is a normal run
+    assert json.loads(capsys.readouterr().out)["steps"] == 600
+    assert main(["train", "--resume", *map(str, runs), "--steps", "700", *COMMON]) == 2
+    assert "different steps" in capsys.readouterr().err
+
+
+def test_members_write_back_their_own_optimizer_state(tmp_path: Path) -> None:
+    config = dataclasses.replace(SMALL, steps=260)
+    ensemble = start_seeds(config, [5, 6], [tmp_path / "a", tmp_path / "b"], progress=False)
+    ensemble.train()
+    again = resume_seeds([tmp_path / "a", tmp_path / "b"], progress=False)
+    assert same(again.agent.state_dict(), ensemble.agent.state_dict())
+    saved, loaded = ensemble.agent.optimizer.state_dict()["state"], again.agent.optimizer.state_dict()["state"]
+    assert all(same(saved[k], loaded[k]) for k in saved)
+    assert isinstance(again, SeedEnsemble)
+
+
+@pytest.mark.parametrize("text", ["", "a-b", "3,3", "-1", "5-2"])
+def test_bad_seed_lists_are_rejected(text: str) -> None:
+    from tirl.errors import UsageError
+
+    with pytest.raises(UsageError, match="--seeds"):
+        parse_seeds(text)
+
+
+def test_parse_seeds() -> None:
+    assert parse_seeds("1-3,9") == [1, 2, 3, 9] and parse_seeds("4") == [4]
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--seeds", "1-2", "--defense", "vq"], "--seeds does not support --defense vq"),
+    (["--seeds", "1-2", "--pa-atla"], "--seeds does not support --pa-atla"),
+    (["--seeds", "x"], "--seeds must look like 1-5"),
+])
+def test_cli_rejects_unsupported_ensembles_before_writing(tmp_path: Path, capsys, flags, message) -> None:
+    assert main(["train", "--env", PENDULUM, *flags, "--out", str(tmp_path / "out"), *COMMON]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"tirl: error: {message}") and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
