@@ -7,7 +7,7 @@ after W = --warmup uniform-random steps; the first update (and, for VQ, the code
 at the end of warm-up) and the final evaluation/checkpoint fall outside the window.
 
     python bench/train_throughput.py --steps 3000 --warmup 1000 --codebook-sizes 10000 100000 500000
-    python bench/train_throughput.py --steps 2000 --seeds 5 --codebook-sizes     # issue 8 target 2
+    python bench/train_throughput.py --steps 2000 --seeds 5 --bf16 --codebook-sizes     # issue 8 target 2
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, out_dir: Path) -> float:
+def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, out_dir: Path,
+             precision: str = "fp32") -> float:
     """Steps/s of tirl's Trainer over the N steps after the first update (timestamps around update())."""
     from tirl import train as training
     from tirl.run import TrainConfig
@@ -48,7 +49,7 @@ def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, o
     total = warmup + steps
     config = TrainConfig(env_id=ENV_ID, defense=defense, codebook_size=codebook_size, steps=total,
                          warmup_steps=warmup, eval_every=10 * total, checkpoint_every=10 * total,
-                         eval_episodes=1, replay_size=total)
+                         eval_episodes=1, replay_size=total, precision=precision)
     trainer = training.start(config, out_dir, progress=False)
     marks: dict[int, float] = {}
     update = trainer.update
@@ -65,14 +66,14 @@ def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, o
     return steps / (marks[total] - marks[warmup])
 
 
-def run_seeds(seeds: int, warmup: int, steps: int, out_dir: Path) -> float:
+def run_seeds(seeds: int, warmup: int, steps: int, out_dir: Path, precision: str = "fp32") -> float:
     """Aggregate steps/s (seeds x steps per second) of `seeds` runs trained as one ensemble (tirl.seeds)."""
     from tirl import seeds as ensembles
     from tirl.run import TrainConfig
 
     total = warmup + steps
     config = TrainConfig(env_id=ENV_ID, steps=total, warmup_steps=warmup, eval_every=10 * total,
-                         checkpoint_every=10 * total, eval_episodes=1, replay_size=total)
+                         checkpoint_every=10 * total, eval_episodes=1, replay_size=total, precision=precision)
     ensemble = ensembles.start_seeds(config, list(range(seeds)), [out_dir / f"s{i}" for i in range(seeds)],
                                      progress=False)
     marks: dict[int, float] = {}
@@ -130,10 +131,10 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
         if spec["impl"] == "sb3":
             sps = run_sb3(spec["warmup"], spec["steps"])
         elif spec["impl"] == "tirl-seeds":
-            sps = run_seeds(spec["seeds"], spec["warmup"], spec["steps"], Path(tmp))
+            sps = run_seeds(spec["seeds"], spec["warmup"], spec["steps"], Path(tmp), spec.get("precision", "fp32"))
         else:
             sps = run_tirl(spec["defense"], spec.get("codebook_size"), spec["warmup"], spec["steps"],
-                           Path(tmp) / "run")
+                           Path(tmp) / "run", spec.get("precision", "fp32"))
     return {"steps_per_s": sps, "peak_rss_mib": peak_rss_mib(), "torch_threads": torch.get_num_threads(),
             "loadavg_1m_end": os.getloadavg()[0]}
 
@@ -176,6 +177,11 @@ def specs(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
            "sb3": {**base, "impl": "sb3"}}
     if args.seeds > 1:
         out[f"tirl {args.seeds} seeds"] = {**base, "impl": "tirl-seeds", "seeds": args.seeds}
+    if args.bf16:
+        out["tirl none bf16"] = {**base, "impl": "tirl", "defense": "none", "precision": "bf16"}
+        if args.seeds > 1:
+            out[f"tirl {args.seeds} seeds bf16"] = {**base, "impl": "tirl-seeds", "seeds": args.seeds,
+                                                    "precision": "bf16"}
     for k in args.codebook_sizes:
         out[f"tirl vq K={k}"] = {**base, "impl": "tirl", "defense": "vq", "codebook_size": k}
     return out
@@ -208,22 +214,22 @@ def report(info: dict[str, Any], results: dict[str, dict[str, Any]],
           f"(1 update/step, batch 256), median of {args.repeats}")
     info["loadavg_end"] = os.getloadavg()
     none = results["tirl none"]["steps_per_s"]
-    header = f"{'run':<16} {'steps/s':>9} {'ms/step':>9} {'vs SB3':>8} {'vs none':>8} {'peak RSS MiB':>13}"
+    header = f"{'run':<20} {'steps/s':>9} {'ms/step':>9} {'vs SB3':>8} {'vs none':>8} {'peak RSS MiB':>13}"
     print(header + "\n" + "-" * len(header))
     for label, r in results.items():
         sps = r["steps_per_s"]
         r["ms_per_step"] = 1000 / sps
         r["ratio_vs_sb3"] = sps / results["sb3"]["steps_per_s"]
         r["step_time_ratio_vs_none"] = none / sps  # (vq step time) / (none step time)
-        print(f"{label:<16} {sps:9.1f} {r['ms_per_step']:9.2f} {r['ratio_vs_sb3']:8.2f}x "
+        print(f"{label:<20} {sps:9.1f} {r['ms_per_step']:9.2f} {r['ratio_vs_sb3']:8.2f}x "
               f"{r['step_time_ratio_vs_none']:7.2f}x {r['peak_rss_mib']:13.0f}")
     if info["loadavg_end"][0] > info["affinity"]:
         print(f"WARNING: 1-min load average {info['loadavg_end'][0]:.1f} > {info['affinity']} cores: "
               "other processes competed for the CPU; absolute figures are unreliable")
     print(f"tirl/SB3 throughput ratio: {results['tirl none']['ratio_vs_sb3']:.2f}")
     for label, r in results.items():
-        if label.endswith(" seeds"):
-            print(f"{label[5:]} as one ensemble, aggregate steps/s vs one SB3 run: {r['ratio_vs_sb3']:.2f}x")
+        if " seeds" in label:
+            print(f"{label[5:]}: aggregate steps/s vs one SB3 run: {r['ratio_vs_sb3']:.2f}x")
     for label, r in results.items():
         if "vq" in label:
             print(f"VQ step-time overhead {label[5:]}: {r['step_time_ratio_vs_none']:.2f}x of defense none")
@@ -242,6 +248,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--codebook-sizes", type=int, nargs="*", default=[10_000, 100_000, 500_000],
                    help="VQ codebook sizes K to time (give the flag with no values to skip VQ)")
     p.add_argument("--seeds", type=int, default=1, help="also time this many seeds as one batched ensemble")
+    p.add_argument("--bf16", action="store_true", help="also time --precision bf16 (one run, and the ensemble)")
     p.add_argument("--json", type=Path, help="write the numbers here")
     p.add_argument("--worker", help=argparse.SUPPRESS)  # internal: one measurement, spec as JSON
     return p.parse_args(argv)

@@ -1,4 +1,4 @@
-# RESULTS.md, InvertedPendulum-v5 at a reduced budget (the paper: 2e5 steps, K = 3e5): 8 methods x 5 seeds,
+# RESULTS.md, InvertedPendulum-v5 at a reduced budget (the paper: 2e5 steps, K = 3e5, 5 seeds): 8 methods x 3 seeds,
 # the paper's five attacks at eps 0.3, gray- and white-box, 50 paired episodes, RS/PA-AD at a quarter of
 # their default training budget. SAC-TIRL-AED/VAED are the SAC runs with a denoiser (`denoisers:`).
 # `tirl grid run grids/results-ip.yaml --workers 2 --db results/tirl.db --root runs/grid`, then
@@ -6,11 +6,11 @@
 name: results-ip
 envs: [InvertedPendulum-v5]
 defenses:
-  none: [{}, {sa_reg: 0.5}, {atla_steps: 10000}]  # SAC, SAC-SA, SAC-PA-ATLA (5 director trainings of 10k steps)
+  none: [{}, {sa_reg: 0.5}, {atla_steps: 5000}]   # SAC, SAC-SA, SAC-PA-ATLA (5 director trainings of 5k steps)
   bdr: {}                                        # preset bW = 0.05
-  vq: {codebook_size: 5000, sa_reg: [0, 0.5]}    # K <= the states a 2e4-step run sees; and TIRL-VQ+SA
-seeds: [1, 2, 3, 4, 5]
-train: {steps: 20000}
+  vq: {codebook_size: 5000, sa_reg: [0, 0.5]}    # K <= the states a 1e4-step run sees; and TIRL-VQ+SA
+seeds: [1, 2, 3]
+train: {steps: 10000}
 denoisers: [aed, vaed]                           # SAC-TIRL-AED, SAC-TIRL-VAED: fitted to each SAC run
 evaluate:
   attacks: [random, action-diff, min-q, robust-sarsa, pa-ad]
@@ -18,3 +18,4 @@ evaluate:
   episodes: 50
   budget: 0.25
 threads: 1
+ensemble: true                                   # SAC, SAC-SA, BDR: a cell's 3 seeds as one batched ensemble

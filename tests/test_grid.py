@@ -228,3 +228,19 @@ def test_a_setting_written_as_an_integer_is_the_same_run_as_its_float_default(tm
         grid.write_text(f"envs: [InvertedPendulum-v5]\ndefenses: {{none: {none}}}\nseeds: [0]\ntrain: {{steps: 100}}")
         plans.append(expand(grid, tmp_path))
     assert len({p.train[0].hash for p in plans}) == 1
+
+
+def test_ensemble_grid_trains_a_cells_seeds_together_but_not_vq(tmp_path, capsys):
+    grid = tmp_path / "ens.yaml"
+    grid.write_text(TINY.read_text().replace("  bdr: {bin_width: 0.05}", "  vq: {codebook_size: 32}")
+                    .replace("seeds: [0, 1]", "seeds: [0, 1, 2]") + "ensemble: true\n")
+    db = tmp_path / "e.db"
+    assert main(["grid", "run", str(grid), "--db", str(db), "--root", str(tmp_path / "runs"), "--workers", "2"]) == 0
+    log = capsys.readouterr().err
+    assert "train InvertedPendulum-v5 none seeds=0,1,2: done (3 runs as one ensemble" in log
+    assert log.count("train InvertedPendulum-v5 vq") == 3  # VQ keeps one codebook per run: trained apart
+    runs = Store(db).runs()
+    assert len(runs) == 6 and {(r["status"], r["steps"]) for r in runs} == {("done", 200)}
+    assert len(Store(db).evaluations()) == 6 * 3
+    assert main(["grid", "run", str(grid), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
+    assert "0 run, 24 already done" in capsys.readouterr().out

@@ -85,3 +85,23 @@ def test_update_reduces_critic_loss_on_fixed_batch() -> None:
     for _ in range(200):
         last = float(agent.update(*data)["loss/critic"])
     assert last < 0.5 * first
+
+
+def test_bf16_update_learns_in_fp32_weights_and_keeps_the_transform_exact() -> None:
+    torch.manual_seed(0)
+    vq = VQ(16, 5)
+    vq.initialize(torch.randn(64, 5))
+    agent = SAC(5, 2, vq, ensemble=2, bf16=True)
+    fixed = batch(2)
+    first = float(agent.update(*fixed)["loss/critic"])
+    for _ in range(60):
+        metrics = agent.update(*fixed)
+    assert all(p.dtype == torch.float32 for p in agent.parameters())
+    assert all(math.isfinite(float(v)) for v in metrics.values()) and float(metrics["loss/critic"]) < first
+    s = torch.randn(2, 9, 5)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        x = agent.policy_input(s)
+    assert x.dtype == torch.float32 and torch.equal(x, vq(s))  # nearest codewords exactly, never in bf16
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        mean, _ = agent.actor(x)
+    assert mean.dtype == torch.float32  # network outputs return to fp32 for the losses

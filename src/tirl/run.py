@@ -54,6 +54,7 @@ class TrainConfig:
     atla_steps: int = 0  # PA-ATLA (tirl.agent.atla): PPO steps per director training; 0 is off
     atla_eps: float | None = None  # its adversary's radius (default with atla_steps > 0: the preset attack eps)
     atla_every: int | None = None  # steps between director trainings (default: a quarter of the post-warm-up steps)
+    precision: str = "fp32"  # "bf16": the SAC update's matmuls under bf16 autocast (tirl.agent.sac)
     origin: str = "tirl"  # "tirl", or "sb3-sac" / "sb3-td3" for a model imported by `tirl sb3 import`
     sac: SACConfig = field(default_factory=SACConfig)
 
@@ -117,7 +118,7 @@ def build_agent(config: TrainConfig) -> tuple[SAC, Normalizer]:
     transform = make_transform(config.defense, obs_dim, bin_width=config.bin_width,
                                codebook_size=config.codebook_size, bdr_mode=config.bdr_mode,
                                vq_mode=config.vq_mode)
-    return SAC(obs_dim, act_dim, transform, config.sac), Normalizer(obs_dim)
+    return SAC(obs_dim, act_dim, transform, config.sac, bf16=config.precision == "bf16"), Normalizer(obs_dim)
 
 
 class RunDir:

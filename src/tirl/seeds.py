@@ -77,7 +77,7 @@ class SeedEnsemble:
         first = members[0]
         with torch.random.fork_rng():  # its random init is overwritten; the members' RNG streams stay as they are
             self.agent = SAC(first.agent.obs_dim, first.agent.act_dim, first.agent.transform, first.config.sac,
-                             ensemble=len(members))
+                             ensemble=len(members), bf16=first.agent.bf16)
         self.agent.load_state_dict(stacked([m.agent.state_dict() for m in members], SHARED))
         self.agent.optimizer.load_state_dict(optimizer_stacked([m.agent.optimizer.state_dict() for m in members]))
 

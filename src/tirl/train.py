@@ -30,6 +30,7 @@ from tirl.errors import NonFiniteObservation, UsageError
 from tirl.normalizer import Normalizer
 from tirl.run import RunDir, TrainConfig, agent_state, build_agent, restore
 
+PRECISIONS = ("fp32", "bf16")
 EVAL_SEED = 12_345  # the official code's evaluation episode seeds: 12345 + i
 
 
@@ -43,6 +44,8 @@ def validate(config: TrainConfig) -> None:
         raise UsageError(f"--codebook-size must be >= 1, got {config.codebook_size}")
     if config.warmup_steps < 0:
         raise UsageError(f"--warmup must be >= 0, got {config.warmup_steps}")
+    if config.precision not in PRECISIONS:
+        raise UsageError(f"unknown --precision {config.precision!r}; valid: {', '.join(PRECISIONS)}")
     if config.norm_freeze not in ("warmup", "never") and not config.norm_freeze.isdigit():
         raise UsageError(f"--norm-freeze must be 'warmup', 'never' or a step number, got {config.norm_freeze!r}")
     validate_settings(config.sa_reg, config.sa_eps, config.sa_steps, config.sa_ramp)

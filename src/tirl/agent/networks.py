@@ -48,7 +48,7 @@ class Actor(nn.Module):
         self.net = EnsembleMLP(ensemble, obs_dim, 2 * act_dim, hidden)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, log_std = self.net(x).split(self.act_dim, dim=-1)
+        mean, log_std = self.net(x).float().split(self.act_dim, dim=-1)  # fp32 even under bf16 autocast
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def sample(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -76,4 +76,4 @@ class TwinCritic(nn.Module):
     def forward(self, s: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:
         x = torch.cat([s, a], dim=-1)  # (E, B, D+A)
         x = x.unsqueeze(1).expand(-1, 2, -1, -1).reshape(2 * self.ensemble, x.shape[1], x.shape[2])
-        return self.net(x, detach).reshape(self.ensemble, 2, -1)
+        return self.net(x, detach).float().reshape(self.ensemble, 2, -1)  # fp32 even under bf16 autocast

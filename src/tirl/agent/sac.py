@@ -3,7 +3,8 @@
 The critics see the standardized, untransformed state s; the actor sees T(s). One update is one
 fused backward pass: critic, actor (through detached critic weights) and temperature losses are
 summed, and a single Adam steps all parameters (Adam is per-element, so this equals three Adams
-with the same learning rate).
+with the same learning rate). With `bf16` the update's matmuls run under bf16 autocast (AMX on
+recent Xeons); the networks return fp32, so losses, targets and the weights stay fp32.
 """
 
 from __future__ import annotations
@@ -35,9 +36,9 @@ class SAC(nn.Module):
     """Actor, twin critics, target critics and learned temperature for E ensemble members."""
 
     def __init__(self, obs_dim: int, act_dim: int, transform: Transform, config: SACConfig = SACConfig(),
-                 ensemble: int = 1):
+                 ensemble: int = 1, bf16: bool = False):
         super().__init__()
-        self.config, self.ensemble = config, ensemble
+        self.config, self.ensemble, self.bf16 = config, ensemble, bf16
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.transform = transform
         self.actor = Actor(ensemble, obs_dim, act_dim, config.hidden)
@@ -49,8 +50,9 @@ class SAC(nn.Module):
         self.optimizer = torch.optim.Adam(params, lr=config.lr, fused=True)
 
     def policy_input(self, s: torch.Tensor) -> torch.Tensor:
-        """T(s): what the actor sees."""
-        return self.transform(s)
+        """T(s): what the actor sees, always in fp32 (BDR bins and nearest codewords stay exact)."""
+        with torch.autocast("cpu", enabled=False):
+            return self.transform(s)
 
     @torch.no_grad()
     def act(self, s: torch.Tensor, deterministic: bool) -> torch.Tensor:
@@ -66,6 +68,19 @@ class SAC(nn.Module):
         actor_regularizer(s), if given, is an extra actor loss on the batch states (summed over
         members), e.g. the SA regularizer of `tirl.agent.sa`; it joins the same fused backward.
         """
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            loss, metrics = self.losses(s, a, r, s2, terminated, actor_regularizer)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()),
+                                 self.config.tau)
+        return metrics
+
+    def losses(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor, terminated: torch.Tensor,
+               actor_regularizer: Callable[[torch.Tensor], torch.Tensor] | None) -> tuple[torch.Tensor, dict]:
+        """The summed critic, actor, temperature (and regularizer, transformation) losses, and their values."""
         alpha = self.log_alpha.exp().detach()[:, None]
         with torch.no_grad():
             a2, logp2 = self.actor.sample(self.policy_input(s2))
@@ -88,13 +103,7 @@ class SAC(nn.Module):
         transform_loss = self.transform.loss(s)
         if transform_loss is not None:
             loss = loss + transform_loss
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        with torch.no_grad():
-            torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()),
-                                 self.config.tau)
-        return {
+        return loss, {
             "loss/critic": critic_loss.detach() / self.ensemble,
             "loss/actor": actor_loss.detach() / self.ensemble,
             "loss/alpha": alpha_loss.detach() / self.ensemble,

@@ -41,6 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--atla-eps", type=float, help="PA-ATLA adversary radius (default: the preset attack eps)")
     p.add_argument("--atla-every", type=int, help="steps between adversary trainings "
                                                   "(default: a quarter of the post-warm-up steps)")
+    p.add_argument("--precision", default="fp32",
+                   help="fp32, or bf16: the SAC update's matmuls under bf16 autocast (fast on CPUs with AMX)")
     p.add_argument("--eval-every", type=int, default=10_000)
     p.add_argument("--checkpoint-every", type=int, default=10_000)
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
@@ -79,7 +81,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                              checkpoint_every=args.checkpoint_every, sa_reg=args.sa_reg, sa_eps=args.sa_eps,
                              sa_steps=args.sa_steps, sa_ramp=args.sa_ramp,
                              atla_steps=args.atla_steps if args.pa_atla else 0, atla_eps=args.atla_eps,
-                             atla_every=args.atla_every)
+                             atla_every=args.atla_every, precision=args.precision)
         sa = ("-sa" if args.sa_reg else "") + ("-pa-atla" if args.pa_atla else "")
         if args.seeds is not None:
             seeds = parse_seeds(args.seeds)

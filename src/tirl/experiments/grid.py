@@ -19,6 +19,7 @@
       max_steps: null                 # cap on episode length
       options: {steps: 10}            # PGD options
     threads: 1                        # torch threads per job
+    ensemble: false                   # true: a cell's seeds train as one batched ensemble (not VQ, PA-ATLA)
 
 Every training job is identified by the hash of its resolved TrainConfig, so the same cell in two
 grids is one run. A denoiser job fits TIRL-AED or TIRL-VAED to a finished run's replay buffer. An
@@ -49,7 +50,7 @@ SA, ATLA = ("sa_reg", "sa_eps", "sa_steps"), ("atla_steps", "atla_eps", "atla_ev
 ROBUST_TRAINING = SA + ATLA  # SAC-SA's regularizer and PA-ATLA's adversary, combinable with any defense
 DEFENSE_PARAMS = {"none": ROBUST_TRAINING, "bdr": ("bin_width", "bdr_mode", *ROBUST_TRAINING),
                   "vq": ("codebook_size", "vq_mode", *ROBUST_TRAINING)}
-TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "denoisers", "evaluate", "threads")
+TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "denoisers", "evaluate", "threads", "ensemble")
 DENOISERS = ("aed", "vaed")  # test-time defenses fitted after training (tirl.denoiser)
 FIXED_TRAIN_KEYS = ("env_id", "defense", "seed")  # set by the grid's axes, not by `train:`
 EVAL_KEYS = ("attacks", "eps", "threats", "episodes", "max_steps", "seed", "options", "budget")
@@ -77,6 +78,29 @@ class TrainJob:
         off = (SA if not c["sa_reg"] else ()) + (ATLA if not c.get("atla_steps") else ())
         params = " ".join(f"{k}={c[k]}" for k in DEFENSE_PARAMS[c["defense"]] if c[k] is not None and k not in off)
         return f"train {c['env_id']} {c['defense']}{' ' + params if params else ''} seed={c['seed']}"
+
+
+@dataclass
+class TrainGroup:
+    """Training jobs of one cell that differ only in the seed, run as one batched ensemble (`ensemble: true`)."""
+
+    members: tuple[TrainJob, ...]
+    threads: int = 1
+    deps: tuple[str, ...] = ()
+
+    @property
+    def hash(self) -> str:
+        return digest([j.hash for j in self.members])
+
+    @property
+    def label(self) -> str:
+        return f"{self.members[0].label.rsplit(' seed=', 1)[0]} seeds={','.join(str(j.config['seed']) for j in self.members)}"
+
+
+def ensemble_key(job: TrainJob) -> str | None:
+    """What a job's ensemble partners share (its config but the seed); None where tirl.seeds cannot batch it."""
+    c = job.config
+    return None if c["defense"] == "vq" or c["atla_steps"] else digest({**c, "seed": None})
 
 
 @dataclass
@@ -126,6 +150,7 @@ class Plan:
     """A grid expanded: its name, and its jobs in dependency order."""
 
     name: str
+    ensemble: bool = False  # train a cell's seeds together (tirl.seeds) where it can
     train: list[TrainJob] = field(default_factory=list)
     denoise: list[DenoiserJob] = field(default_factory=list)
     evaluate: list[EvalJob] = field(default_factory=list)
@@ -140,7 +165,7 @@ def digest(obj: Any) -> str:
     return hashlib.sha256(canonical(obj).encode()).hexdigest()[:16]
 
 
-OFF_BY_DEFAULT = {"atla_steps": 0, "atla_eps": None, "atla_every": None}  # TrainConfig keys added later
+OFF_BY_DEFAULT = {"atla_steps": 0, "atla_eps": None, "atla_every": None, "precision": "fp32"}  # keys added later
 
 
 def config_digest(config: dict[str, Any]) -> str:
@@ -206,7 +231,9 @@ def expand(path: Path, root: Path) -> Plan:
     check_keys(f"{where}: train", base, train_keys())
     settings = eval_settings(where, grid.get("evaluate") or {})
     denoisers = denoiser_settings(where, grid.get("denoisers") or {})
-    plan = Plan(str(name))
+    if not isinstance(grid.get("ensemble", False), bool):
+        raise UsageError(f"{where}: ensemble must be true or false, got {grid['ensemble']!r}")
+    plan = Plan(str(name), ensemble=grid.get("ensemble", False))
     cells = list(itertools.product(envs, defense_cells(where, grid["defenses"])))
     for seed in seeds:  # seed-major: a grid stopped early has every method at its first seeds
         for env, (defense, params) in cells:
@@ -366,7 +393,16 @@ def job_states(store: Store) -> dict[str, dict[str, Any]]:
     return {row["hash"]: row for row in [*store.runs(), *store.denoisers(), *store.eval_jobs()]}
 
 
-PRIORITY = {EvalJob: 0, DenoiserJob: 1, TrainJob: 2}  # finish the runs trained before training more
+PRIORITY = {EvalJob: 0, DenoiserJob: 1, TrainJob: 2, TrainGroup: 2}  # finish trained runs before training more
+
+
+def group_of(job: TrainJob, todo: dict[str, Any]) -> TrainGroup | TrainJob:
+    """Take job and its pending ensemble partners out of todo, as one group (or job alone)."""
+    key = ensemble_key(job)
+    members = [j for j in todo.values() if isinstance(j, TrainJob) and key is not None and ensemble_key(j) == key]
+    for j in members or [job]:
+        del todo[j.hash]
+    return TrainGroup(tuple(members), job.threads) if len(members) > 1 else job
 
 
 def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
@@ -378,29 +414,33 @@ def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
     todo = {j.hash: j for j in plan.jobs if j.hash not in finished}
     counts = {"skipped": len(plan.jobs) - len(todo), "done": 0, "failed": 0, "blocked": 0}
     failed: set[str] = set()
-    flying: dict[Any, TrainJob | DenoiserJob | EvalJob] = {}
+    flying: dict[Any, TrainJob | TrainGroup | DenoiserJob | EvalJob] = {}
     retry_at: dict[str, float] = {}
     while todo or flying:
         now = time.monotonic()
         for h, job in sorted(todo.items(), key=lambda item: PRIORITY[type(item[1])]):
+            if h not in todo:  # taken into an ensemble group this round
+                continue
             if any(d in failed for d in job.deps):
                 del todo[h]
                 counts["blocked"] += 1
             elif (all(d in finished for d in job.deps) and retry_at.get(h, 0.0) <= now
                   and len(flying) < backend.workers):
-                flying[backend.submit(job, str(store.path))] = todo.pop(h)
+                job = group_of(job, todo) if plan.ensemble and isinstance(job, TrainJob) else todo.pop(h)
+                flying[backend.submit(job, str(store.path))] = job
         if not flying:
             time.sleep(0.5)
             continue
         for handle, (outcome, message) in backend.wait(list(flying), timeout=1.0):
             job = flying.pop(handle)
+            hashes = [j.hash for j in job.members] if isinstance(job, TrainGroup) else [job.hash]
             if outcome == DONE:
-                finished.add(job.hash)
-                counts["done"] += 1
+                finished.update(hashes)
+                counts["done"] += len(hashes)
                 log(f"{job.label}: done{message}")
             elif outcome == FAILED:
-                failed.add(job.hash)
-                counts["failed"] += 1
+                failed.update(hashes)
+                counts["failed"] += len(hashes)
                 log(f"{job.label}: FAILED: {message}")
             else:  # busy: another live process holds it; look again shortly
                 todo[job.hash], retry_at[job.hash] = job, time.monotonic() + 1.0

@@ -8,14 +8,15 @@ killed half-way and run again redoes only what is missing and never stores a cel
 
 from __future__ import annotations
 
+import contextlib
 import json
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
-from tirl.experiments.grid import NATURAL, DenoiserJob, EvalJob, TrainJob, config_digest
-from tirl.experiments.store import CLAIMED, DONE, FAILED, Store, owner_id
+from tirl.experiments.grid import NATURAL, DenoiserJob, EvalJob, TrainGroup, TrainJob, config_digest
+from tirl.experiments.store import BUSY, CLAIMED, DONE, FAILED, Store, owner_id
 
 HEARTBEAT_S = 5.0
 
@@ -49,10 +50,12 @@ def one_line(error: BaseException) -> str:
 TABLES = {TrainJob: "runs", DenoiserJob: "denoisers", EvalJob: "eval_jobs"}
 
 
-def run_job(job: TrainJob | DenoiserJob | EvalJob, db: str) -> tuple[str, str]:
+def run_job(job: TrainJob | TrainGroup | DenoiserJob | EvalJob, db: str) -> tuple[str, str]:
     """Claim, run and record one job: (DONE | FAILED | BUSY, a short message)."""
     import torch
 
+    if isinstance(job, TrainGroup):
+        return run_group(job, db)
     store, owner = Store(db), owner_id()
     table = TABLES[type(job)]
     outcome = store.claim(table, job.hash, owner)
@@ -71,26 +74,66 @@ def run_job(job: TrainJob | DenoiserJob | EvalJob, db: str) -> tuple[str, str]:
     return DONE, f" ({time.perf_counter() - t0:.1f} s)"
 
 
-def train(job: TrainJob) -> dict[str, Any]:
-    """Train (or resume) the run; its checkpoint, steps and speed for the runs table."""
+def trainer_for(job: TrainJob):
+    """The job's run, resumed from its checkpoint or started."""
     from tirl import train as training
     from tirl.errors import UsageError
     from tirl.run import RunDir, TrainConfig
 
     path = Path(job.run_dir)
-    run = RunDir(path)
-    if run.exists():
-        if config_digest(run.config().to_json()) != job.hash:
+    if RunDir(path).exists():
+        if config_digest(RunDir(path).config().to_json()) != job.hash:
             raise UsageError(f"{path} holds a run with another config than this grid cell")
-        trainer = training.resume(path, progress=False)
-    else:
-        trainer = training.start(TrainConfig.from_json(job.config), path, progress=False)
-    started = trainer.step
-    summary = trainer.train()
-    facts = {"checkpoint": str(run.latest()), "steps": summary["steps"], "wall_s": summary["wall_s"]}
+        return training.resume(path, progress=False)
+    return training.start(TrainConfig.from_json(job.config), path, progress=False)
+
+
+def run_facts(trainer, summary: dict[str, Any], started: int) -> dict[str, Any]:
+    """A trained run's checkpoint, steps and speed for the runs table."""
+    facts = {"checkpoint": str(trainer.run.latest()), "steps": summary["steps"], "wall_s": summary["wall_s"]}
     if summary["steps"] > started:  # a run finished before a kill keeps the speed it was measured at
         facts["steps_per_s"] = summary["steps_per_s"]
     return facts
+
+
+def train(job: TrainJob) -> dict[str, Any]:
+    """Train (or resume) the run; its facts for the runs table."""
+    trainer = trainer_for(job)
+    started = trainer.step
+    return run_facts(trainer, trainer.train(), started)
+
+
+def run_group(group: TrainGroup, db: str) -> tuple[str, str]:
+    """Claim the group's runs and train the claimed ones together as one batched ensemble (tirl.seeds)
+    when they stand at the same step, else one by one; BUSY while another process holds a member."""
+    import torch
+
+    from tirl.seeds import SeedEnsemble
+
+    store, owner = Store(db), owner_id()
+    outcomes = {j.hash: store.claim("runs", j.hash, owner) for j in group.members}
+    claimed = [j for j in group.members if outcomes[j.hash] == CLAIMED]
+    torch.set_num_threads(group.threads)
+    t0 = time.perf_counter()
+    with contextlib.ExitStack() as beats:
+        for j in claimed:
+            beats.enter_context(Heartbeat(store, "runs", j.hash, owner))
+        try:
+            trainers = [trainer_for(j) for j in claimed]
+            started = [t.step for t in trainers]
+            if len(trainers) > 1 and len(set(started)) == 1:
+                summaries = SeedEnsemble(trainers).train()
+            else:
+                summaries = [t.train() for t in trainers]
+        except Exception as e:
+            for j in claimed:
+                store.finish("runs", j.hash, owner, error=one_line(e))
+            return FAILED, one_line(e)
+    for j, t, summary, step in zip(claimed, trainers, summaries, started):
+        store.finish("runs", j.hash, owner, **run_facts(t, summary, step))
+    if BUSY in outcomes.values():
+        return BUSY, ""
+    return DONE, f" ({len(claimed)} runs as one ensemble, {time.perf_counter() - t0:.1f} s)"
 
 
 def fit_denoiser(job: DenoiserJob) -> dict[str, Any]:
