@@ -218,7 +218,7 @@ def test_denoisers_and_sa_in_a_grid_are_rows_of_their_own(tmp_path, capsys):
     assert main(["report", "--db", str(db)]) == 0
     rows = [line.split(" | ")[0] for line in capsys.readouterr().out.split("95% bootstrap")[0].splitlines()
             if line.startswith("| SAC")]
-    assert rows == ["| SAC", "| SAC-TIRL-AED", "| SAC-TIRL-VAED", "| SAC-SA"]
+    assert rows == ["| SAC (1 seed)", "| SAC-TIRL-AED (1 seed)", "| SAC-TIRL-VAED (1 seed)", "| SAC-SA (1 seed)"]
 
 
 def test_a_setting_written_as_an_integer_is_the_same_run_as_its_float_default(tmp_path):

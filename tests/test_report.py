@@ -71,7 +71,8 @@ def test_report_content_follows_the_paper_rules(tmp_path):
     assert table[0] == "| Method | Natural | Random | Action Diff | Min Q | Average | Worst |"
     cells = [[c.strip() for c in line.strip("|").split("|")] for line in table[2:]]
     rows = [row[0] for row in cells]
-    assert rows == ["SAC", "SAC-TIRL-BDR (bin_width=0.1)", "SAC-TIRL-BDR (bin_width=0.3)", "SAC-TIRL-VQ"]
+    assert rows == ["SAC (3 seeds)", "SAC-TIRL-BDR (bin_width=0.1, 3 seeds)", "SAC-TIRL-BDR (bin_width=0.3, 3 seeds)",
+                    "SAC-TIRL-VQ (2 seeds)"]
     sac, bdr = cells[0], cells[1]
     assert sac[1] == "3030 ± 24"  # natural: seeds 3000, 3030, 3060; std with ddof=0
     assert sac[6] == sac[4] and sac[4] != sac[5]  # Worst = Min Q, the lowest attack
@@ -111,9 +112,19 @@ def test_paper_table_is_quoted_under_ours_for_the_same_setting(tmp_path):
                                  "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
     text = render(load_results(store), "md", paper=True)
     ours, theirs = text.split("eps = 0.3, 2 episodes")[1].split("The paper, Table 2 (gray-box)")[:2]
-    assert "| SAC | **1000 ± 0** | **400 ± 0** | **700 ± 0** | **400 ± 0** |" in ours
+    assert "| SAC (1 seed) | **1000 ± 0** | **400 ± 0** | **700 ± 0** | **400 ± 0** |" in ours
     quoted = theirs.split("\n\n")[1].splitlines()
     assert quoted[0] == "| Method | Natural | Min Q | Average | Worst |"
     assert quoted[2] == "| SAC | **1000 ± 0** | 736 ± 317 | 594 | 89 |"  # Average and Worst over all six columns
     assert len(quoted) == 2 + 5 and "Table 3" not in text and text.count("The paper") == 1  # not at eps 0.2
     assert "The paper" not in render(load_results(store), "md")
+
+
+def test_a_run_missing_an_attack_stays_out_of_that_table(tmp_path):
+    store = Store(fixed_database(tmp_path))
+    vq = next(r["hash"] for r in store.runs() if r["defense"] == "vq" and r["seed"] == 0)
+    with store.transaction() as db:  # as if the grid stopped before this run's Min Q job
+        db.execute("DELETE FROM evaluations WHERE run = ? AND attack = 'min-q' AND eps = 0.075", (vq,))
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    low, high = text.split("eps = 0.075, 2 episodes")[1].split("eps = 0.15, 2 episodes")
+    assert "| SAC-TIRL-VQ (1 seed) |" in low and "| SAC-TIRL-VQ (2 seeds) |" in high

@@ -141,11 +141,11 @@ def score_rows(results: Results) -> dict[Setting, Rows]:
         for run in sorted(per_run, key=lambda h: (method_order(results.runs[h]["method"], results), h)):
             cells = dict(per_run[run])
             natural = means.get((run, NATURAL, "none", 0.0, setting.episodes, setting.options))
-            if natural is not None:
-                cells[NATURAL] = natural
-            if natural is not None and all(a in cells for a in attacks):
-                cells["average"] = float(np.mean([natural, *(cells[a] for a in attacks)]))
-                cells["worst"] = min(cells[a] for a in attacks)
+            if natural is None or not all(a in cells for a in attacks):
+                continue  # a run enters a table complete (a grid stopped half-way shows its finished runs)
+            cells[NATURAL] = natural
+            cells["average"] = float(np.mean([natural, *(cells[a] for a in attacks)]))
+            cells["worst"] = min(cells[a] for a in attacks)
             row = rows.setdefault(results.runs[run]["method"], {})
             for column, value in cells.items():
                 row.setdefault(column, []).append(value)
@@ -244,10 +244,17 @@ def heading(text: str, level: int, fmt_name: str) -> str:
     return "#" * level + " " + text
 
 
+def with_seeds(label: str, n: int) -> str:
+    """A row label with its number of seeds: "SAC (3 seeds)", "SAC-TIRL-BDR (bin_width=0.1, 3 seeds)"."""
+    seeds = f"{n} seed{'s' if n > 1 else ''}"
+    return f"{label[:-1]}, {seeds})" if label.endswith(")") else f"{label} ({seeds})"
+
+
 def render(results: Results, fmt_name: str = "md", paper: bool = False) -> str:
     """The whole report as Markdown or LaTeX text; with paper, the paper's table under each of ours."""
     parts = [heading("Results (mean ± std over seeds; bold: within 5% of the column's best)", 2, fmt_name)]
     for setting, rows in score_rows(results).items():
+        rows = {with_seeds(m, len(cells[NATURAL])): cells for m, cells in rows.items()}
         columns = columns_of(rows)
         scores = mean_std(rows)
         digits = digits_for(scores)
