@@ -106,7 +106,8 @@ def test_schedule_defaults_and_method_names() -> None:
 
 def test_grid_hash_of_runs_without_pa_atla_is_unchanged() -> None:
     plain = TrainConfig(env_id=PENDULUM).resolved().to_json()
-    old = {k: v for k, v in plain.items() if not k.startswith("atla_")}  # a config from before PA-ATLA
+    old = {k: v for k, v in plain.items() if not k.startswith("atla_") and k != "precision"}  # from before both
+    assert config_digest({**plain, "precision": "bf16"}) != digest(old)
     assert config_digest(plain) == digest(old)
     assert config_digest({**plain, "atla_steps": 100}) != digest(old)
 
