@@ -113,6 +113,8 @@ def run_group(group: TrainGroup, db: str) -> tuple[str, str]:
     store, owner = Store(db), owner_id()
     outcomes = {j.hash: store.claim("runs", j.hash, owner) for j in group.members}
     claimed = [j for j in group.members if outcomes[j.hash] == CLAIMED]
+    if not claimed:
+        return (BUSY, "") if BUSY in outcomes.values() else (DONE, " (already done)")
     torch.set_num_threads(group.threads)
     t0 = time.perf_counter()
     with contextlib.ExitStack() as beats:
