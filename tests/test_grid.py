@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -182,6 +183,26 @@ def test_shipped_grids_expand_and_share_cells(tmp_path):
     main_runs = {j.hash for j in plans["paper-main"].train}
     for name in ("ablation-bw-hopper", "ablation-k-reacher"):  # the preset bW / K and SAC runs are the main grid's
         assert len(main_runs & {j.hash for j in plans[name].train}) == 2 * 3
+
+
+
+@pytest.mark.parametrize("main_grid, extra", [("results-ip", ["results-ip-adaptive"]),
+                                              ("results-reacher", ["results-reacher-adaptive", "results-reacher-ablation"])])
+def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra):
+    main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}
+    for name in extra:
+        plan = expand(ROOT / "grids" / f"{name}.yaml", tmp_path)
+        shared = main_runs & {j.hash for j in plan.train}
+        assert shared == main_runs if "adaptive" in name else len(shared) == 3  # ablation: SAC, bW 0.4, K 1e4
+
+
+def test_adaptive_attacks_are_planned_only_for_the_transform_they_search(tmp_path):
+    plan = expand(ROOT / "grids" / "results-ip-adaptive.yaml", tmp_path)
+    defense = {j.hash: j.config["defense"] for j in plan.train}
+    planned = {(json.loads(j.options).get("defense", defense[j.run]), j.attack)
+               for j in plan.evaluate if j.attack != "natural"}
+    assert planned == {("none", "random-search"), ("aed", "random-search"), ("vaed", "random-search"),
+                       ("bdr", "bin-flip"), ("bdr", "random-search"), ("vq", "codeword"), ("vq", "random-search")}
 
 
 DENOISED = """

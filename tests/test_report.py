@@ -128,3 +128,42 @@ def test_a_run_missing_an_attack_stays_out_of_that_table(tmp_path):
     text = render(load_results(store, ["Hopper-v5"]), "md")
     low, high = text.split("eps = 0.075, 2 episodes")[1].split("eps = 0.15, 2 episodes")
     assert "| SAC-TIRL-VQ (1 seed) |" in low and "| SAC-TIRL-VQ (2 seeds) |" in high
+
+
+def add_cells(store: Store, defense: str, attack: str, threat: str, eps: float, fraction: float) -> None:
+    """Store `attack` cells for every Hopper run of `defense`: each run's natural return times fraction."""
+    for run in (r for r in store.runs() if r["env"] == "Hopper-v5" and r["defense"] == defense):
+        natural = next(e["mean"] for e in store.evaluations() if e["run"] == run["hash"] and e["attack"] == "natural")
+        store.upsert_evaluation({"run": run["hash"], "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
+                                 "options": OPTIONS, "returns": [natural * fraction] * 2, "lengths": [1000, 1000],
+                                 "mean": natural * fraction, "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0,
+                                 "prepare_s": 0.0})
+
+
+def test_adaptive_attacks_get_their_own_table_beside_the_papers_worst(tmp_path):
+    store = Store(fixed_database(tmp_path))
+    add_cells(store, "vq", "codeword", "gray", 0.075, 0.1)  # far below every gradient attack: masking found
+    add_cells(store, "none", "random-search", "gray", 0.075, 0.99)  # weaker than Min Q: Worst of all = Worst
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    low = text.split("eps = 0.075, 2 episodes")[1].split("eps = 0.15, 2 episodes")[0]
+    main_table, adaptive = low.split("Adaptive attacks")
+    assert "| SAC (3 seeds) |" in main_table and "Codeword" not in main_table  # SAC lacks codeword: still a row
+    lines = adaptive.split("\n\n")[1].splitlines()
+    assert lines[0] == "| Method | Codeword | Random search | Worst | Worst of all |"
+    sac, vq = ([c.strip() for c in line.strip("|").split("|")] for line in lines[2:])
+    assert sac[0] == "SAC (3 seeds)" and sac[1] == "–" and sac[4].strip("*") == sac[3].strip("*")
+    assert vq[0] == "SAC-TIRL-VQ (2 seeds)" and vq[4].strip("*") == vq[1].strip("*") != vq[3].strip("*")
+    assert text.count("Adaptive attacks") == 1  # none at eps 0.15
+
+
+def test_a_sweep_with_fewer_attacks_still_draws_every_eps(tmp_path):
+    from tirl.report import ablation_series
+
+    store = Store(fixed_database(tmp_path))
+    add_cells(store, "bdr", "robust-sarsa", "gray", 0.15, 0.2)  # BDR runs only: SAC and VQ lack RS at 0.15
+    results = load_results(store, ["Hopper-v5"])
+    assert "| SAC (3 seeds) |" not in render(results, "md").split("eps = 0.15, 2 episodes")[1]
+    min_q = ablation_series(results)[("Hopper-v5", "gray")]["min-q"]
+    assert sorted(min_q["SAC"]) == [0.0, 0.075, 0.15] and len(min_q["SAC"][0.15]) == 3
+    assert sorted(ablation_series(results)[("Hopper-v5", "gray")]["robust-sarsa"]) == [
+        "SAC-TIRL-BDR (bin_width=0.1)", "SAC-TIRL-BDR (bin_width=0.3)"]

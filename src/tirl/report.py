@@ -18,9 +18,10 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from tirl.attacks import ADAPTIVE_ATTACKS, PAPER_ATTACKS
 from tirl.errors import UsageError
 from tirl.experiments.store import Store, canonical
-from tirl.paper import PAPER, format_quoted
+from tirl.paper import PAPER, format_quoted, protocol
 from tirl.plots import pyplot, save_figure
 from tirl.run import TrainConfig, method_name
 from tirl.table import LABELS, ORDER, Score, bold_cells, digits_for, format_score, markdown_table, row_rank
@@ -32,6 +33,8 @@ BOOTSTRAP_SEED = 0
 BOOTSTRAP_RESAMPLES = 2000
 TRAIN_COST = "train_h"
 COST_LABELS = {TRAIN_COST: "Train (h / 1e6 steps)"}
+ADAPTIVE_NOTE = ("Adaptive attacks (gradient-free searches through the agent's own T; Worst: the lowest return "
+                 "under the paper's five attacks above):")
 DEFAULT_OPTIONS = {"seed": 12_345, "max_steps": None, "budget": 1.0, "attack_options": {}}  # not in headings
 Rows = dict[str, dict[str, list[float]]]  # method -> column -> one value per run
 
@@ -124,8 +127,8 @@ def method_order(label: str, results: Results) -> tuple:
     return next(r["order"] for r in results.runs.values() if r["method"] == label)
 
 
-def score_rows(results: Results) -> dict[Setting, Rows]:
-    """Per setting: method -> column -> per-run mean returns (natural, attacks, average, worst)."""
+def run_cells(results: Results) -> dict[Setting, dict[str, dict[str, float]]]:
+    """Per setting: run -> attack -> mean return, with the run's natural return under NATURAL."""
     means = {(e["run"], e["attack"], e["threat"], e["eps"], e["episodes"], e["options"]): e["mean"]
              for e in results.evaluations}
     tables: dict[Setting, dict[str, dict[str, float]]] = {}
@@ -133,23 +136,55 @@ def score_rows(results: Results) -> dict[Setting, Rows]:
         if attack != NATURAL:
             setting = Setting(results.runs[run]["env"], threat, eps, episodes, options)
             tables.setdefault(setting, {}).setdefault(run, {})[attack] = mean
-    out: dict[Setting, Rows] = {}
-    for setting in sorted(tables, key=lambda s: (s.env, s.threat, s.eps, s.episodes, s.options)):
-        per_run = tables[setting]
-        attacks = sorted({a for cells in per_run.values() for a in cells}, key=column_rank)
-        rows: Rows = {}
-        for run in sorted(per_run, key=lambda h: (method_order(results.runs[h]["method"], results), h)):
-            cells = dict(per_run[run])
+    for setting, per_run in tables.items():
+        for run, cells in per_run.items():
             natural = means.get((run, NATURAL, "none", 0.0, setting.episodes, setting.options))
-            if natural is None or not all(a in cells for a in attacks):
-                continue  # a run enters a table complete (a grid stopped half-way shows its finished runs)
-            cells[NATURAL] = natural
-            cells["average"] = float(np.mean([natural, *(cells[a] for a in attacks)]))
-            cells["worst"] = min(cells[a] for a in attacks)
-            row = rows.setdefault(results.runs[run]["method"], {})
-            for column, value in cells.items():
-                row.setdefault(column, []).append(value)
-        out[setting] = rows
+            if natural is not None:
+                cells[NATURAL] = natural
+    return {s: tables[s] for s in sorted(tables, key=lambda s: (s.env, s.threat, s.eps, s.episodes, s.options))}
+
+
+def by_method(results: Results, per_run: dict[str, dict[str, float]]) -> Rows:
+    """Runs' cells grouped into method rows (paper order), one value per run in each column."""
+    rows: Rows = {}
+    for run in sorted(per_run, key=lambda h: (method_order(results.runs[h]["method"], results), h)):
+        row = rows.setdefault(results.runs[run]["method"], {})
+        for column, value in per_run[run].items():
+            row.setdefault(column, []).append(value)
+    return rows
+
+
+def paper_cells(per_run: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
+    """The runs of one setting that are complete: with their natural return and every paper attack any
+    run has there (a grid stopped half-way shows its finished runs); plus their Average and Worst."""
+    attacks = {a for cells in per_run.values() for a in cells if a in PAPER_ATTACKS}
+    complete = {}
+    for run, cells in per_run.items():
+        if NATURAL in cells and attacks and all(a in cells for a in attacks):
+            attacked = [cells[a] for a in attacks]
+            complete[run] = {NATURAL: cells[NATURAL], **{a: cells[a] for a in attacks},
+                             "average": float(np.mean([cells[NATURAL], *attacked])), "worst": min(attacked)}
+    return complete
+
+
+def score_rows(results: Results) -> dict[Setting, Rows]:
+    """Per setting: method -> column -> per-run mean returns (natural, the paper's attacks, average, worst)."""
+    tables = {setting: paper_cells(per_run) for setting, per_run in run_cells(results).items()}
+    return {setting: by_method(results, runs) for setting, runs in tables.items() if runs}
+
+
+def adaptive_rows(results: Results) -> dict[Setting, Rows]:
+    """Per setting: the complete runs with an adaptive attack, next to the paper attacks' Worst on them,
+    and "Worst of all" attacks: a gap between the two is what the gradient and learned attacks missed."""
+    out: dict[Setting, Rows] = {}
+    for setting, per_run in run_cells(results).items():
+        rows = {}
+        for run, cells in paper_cells(per_run).items():
+            adaptive = {a: v for a, v in per_run[run].items() if a in ADAPTIVE_ATTACKS}
+            if adaptive:
+                rows[run] = {"worst": cells["worst"], **adaptive, "worst-of-all": min(cells["worst"], *adaptive.values())}
+        if rows:
+            out[setting] = by_method(results, rows)
     return out
 
 
@@ -253,6 +288,7 @@ def with_seeds(label: str, n: int) -> str:
 def render(results: Results, fmt_name: str = "md", paper: bool = False) -> str:
     """The whole report as Markdown or LaTeX text; with paper, the paper's table under each of ours."""
     parts = [heading("Results (mean ± std over seeds; bold: within 5% of the column's best)", 2, fmt_name)]
+    adaptive = adaptive_rows(results)
     for setting, rows in score_rows(results).items():
         rows = {with_seeds(m, len(cells[NATURAL])): cells for m, cells in rows.items()}
         columns = columns_of(rows)
@@ -260,13 +296,16 @@ def render(results: Results, fmt_name: str = "md", paper: bool = False) -> str:
         digits = digits_for(scores)
         parts.append(heading(setting.heading, 3, fmt_name))
         parts.append(table(scores, columns, fmt_name, digits))
-        quoted = PAPER.get((setting.env, setting.threat, setting.eps)) if paper else None
-        if quoted is not None:
-            parts.append(f"The paper, {quoted[0]} (MuJoCo v4, 2e5 steps, K = 3e5; its numbers, not ours):")
-            parts.append(table(quoted[1], [c for c in columns if c in ORDER], fmt_name, digits, format_quoted))
+        for quoted in PAPER.get((setting.env, setting.threat, setting.eps), []) if paper else []:
+            parts.append(f"The paper, {quoted.name} ({protocol(setting.env)}; its numbers, not ours):")
+            parts.append(table(quoted.rows, [c for c in columns if c in ORDER], fmt_name, digits, format_quoted))
         parts.append("95% bootstrap CI of the mean over seeds:" if fmt_name == "md"
                      else r"\par 95\% bootstrap CI of the mean over seeds:\par")
         parts.append(table(ci_rows(rows), columns, fmt_name, digits, format_ci, highlight=False))
+        if setting in adaptive:
+            parts.append(ADAPTIVE_NOTE if fmt_name == "md" else rf"\par {latex_escape(ADAPTIVE_NOTE)}\par")
+            found = {with_seeds(m, len(cells["worst"])): cells for m, cells in adaptive[setting].items()}
+            parts.append(table(mean_std(found), columns_of(found), fmt_name, digits))
     parts.append(heading("Computational cost (training hours per 1e6 steps; evaluation seconds per 50 episodes)",
                          2, fmt_name))
     for env, rows in cost_rows(results).items():
@@ -299,18 +338,28 @@ def plot_band(ax, points: dict[float, list[float]], label: str, marker: str | No
     ax.fill_between(xs, ys - sd, ys + sd, alpha=0.2)
 
 
-def ablation_plots(results: Results, out: Path) -> list[Path]:
-    """Return vs eps per attack, one line per bW (or K) value and SAC, per env and threat model."""
-    series: dict[tuple[str, str], dict[str, dict[str, dict[float, list[float]]]]] = {}
-    for setting, rows in score_rows(results).items():
-        for method, cells in rows.items():
+Series = dict[tuple[str, str], dict[str, dict[str, dict[float, list[float]]]]]
+
+
+def ablation_series(results: Results) -> Series:
+    """(env, threat) -> attack -> method -> eps -> per-run returns, eps 0 the natural return; from every
+    evaluated cell, complete row or not (a sweep evaluates fewer attacks than the main table)."""
+    series: Series = {}
+    for setting, per_run in run_cells(results).items():
+        for method, cells in by_method(results, per_run).items():
             for attack, values in cells.items():
-                if attack not in ("average", "worst", NATURAL):
+                if attack != NATURAL:
                     line = series.setdefault((setting.env, setting.threat), {}).setdefault(attack, {}).setdefault(
                         method, {})
                     line[setting.eps] = values
                     if NATURAL in cells:
-                        line[0.0] = cells[NATURAL]  # eps = 0 is the unattacked return
+                        line[0.0] = cells[NATURAL]
+    return series
+
+
+def ablation_plots(results: Results, out: Path) -> list[Path]:
+    """Return vs eps per attack, one line per bW (or K) value and SAC, per env and threat model."""
+    series = ablation_series(results)
     plt, paths = pyplot(), []
     for (env, threat), attacks in sorted(series.items()):
         methods = sorted({m for lines in attacks.values() for m in lines}, key=lambda m: method_order(m, results))

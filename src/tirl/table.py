@@ -24,6 +24,7 @@ LABELS = {
     "average": "Average",
     "attack-average": "Attack avg",
     "worst": "Worst",
+    "worst-of-all": "Worst of all",
 }
 ORDER = tuple(LABELS)
 PAPER_ROWS = ("SAC", "SAC-TIRL-BDR", "SAC-TIRL-VQ", "SAC-TIRL-AED", "SAC-TIRL-VAED")

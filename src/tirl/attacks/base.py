@@ -91,6 +91,12 @@ class Attack:
     """Base class: subclasses implement `perturb`; calling the attack checks the budget."""
 
     name = "attack"
+    needs: str | None = None  # the T an adaptive attack searches ("bdr", "vq"); None: it attacks any agent
+
+    @classmethod
+    def applies_to(cls, transform: str) -> bool:
+        """Whether the attack can run against an agent whose T is named `transform` ("none" for plain SAC)."""
+        return cls.needs is None or cls.needs == transform
 
     def __init__(self, eps: float):
         if not eps >= 0:  # also rejects NaN

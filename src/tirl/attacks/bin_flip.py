@@ -22,6 +22,7 @@ class BinFlip(SearchAttack):
     """Greedy (beam=1) or beam search over per-coordinate bins, minimizing Q (or maximizing the action change)."""
 
     name = "bin-flip"
+    needs = BDR.name
 
     def __init__(self, eps: float, objective: str = "min-q", beam: int = 4, rounds: int | None = None):
         super().__init__(eps, objective)

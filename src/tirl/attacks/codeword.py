@@ -28,6 +28,7 @@ class CodewordAttack(SearchAttack):
     """Rank reachable codewords by harm, realize the top ones by witnesses, output the most harmful witness."""
 
     name = "codeword"
+    needs = VQ.name
 
     def __init__(self, eps: float, objective: str = "min-q", candidates: int = 16, pool: int = 1024,
                  steps: int = 30):

@@ -346,14 +346,18 @@ def eval_jobs(run: TrainJob, s: dict[str, Any], eps: list[float], threads: int,
               denoiser: DenoiserJob | None = None) -> list[EvalJob]:
     """The natural job and one job per attack (over threats x eps) for a training job, or for the run
     with a denoiser in front of its actor (after that denoiser's job)."""
+    from tirl.attacks import attack_class
+
     options = {"seed": s["seed"], "max_steps": s["max_steps"], "budget": float(s["budget"]),
                "attack_options": s["options"]}
     if denoiser is not None:  # the denoiser job's hash: a refit with other settings is another cell
         options.update(defense=denoiser.defense, denoiser=denoiser.hash)
     options = canonical(options)
     deps = (run.hash,) if denoiser is None else (run.hash, denoiser.hash)
+    transform = run.config["defense"] if denoiser is None else denoiser.defense
     cells = {NATURAL: (("none", 0.0),)}
-    cells.update({attack: tuple((t, e) for t in s["threats"] for e in eps) for attack in s["attacks"]})
+    cells.update({attack: tuple((t, e) for t in s["threats"] for e in eps) for attack in s["attacks"]
+                  if attack_class(attack).applies_to(transform)})  # codeword on VQ runs only, bin-flip on BDR
     jobs = []
     for attack, attack_cells in cells.items():
         h = digest({"run": run.hash, "attack": attack, "cells": attack_cells, "episodes": s["episodes"],
