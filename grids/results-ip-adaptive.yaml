@@ -1,6 +1,7 @@
 # RESULTS.md's adaptive attacks on the runs of grids/results-ip.yaml (same configs, so nothing retrains):
 # gradient-free searches through each agent's own T, white-box by nature, that rule out gradient masking.
-# The grid plans codeword for the VQ runs only and bin-flip for the BDR runs only; random-search for all.
+# The grid plans codeword for the VQ runs only and bin-flip for the BDR runs only; random-search for all;
+# and the exact certificates of the BDR and VQ runs at the same eps along 10 clean episodes (`certify:`).
 # `tirl grid run grids/results-ip-adaptive.yaml --workers 2 --db results/tirl.db --root runs/grid`; the report
 # puts them in a table of their own under the white-box table, beside the paper attacks' Worst.
 name: results-ip
@@ -17,4 +18,5 @@ evaluate:
   threats: [white]
   episodes: 50
   budget: 0.25
+certify: {episodes: 10}
 threads: 1

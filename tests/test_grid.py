@@ -265,3 +265,35 @@ def test_ensemble_grid_trains_a_cells_seeds_together_but_not_vq(tmp_path, capsys
     assert len(Store(db).evaluations()) == 6 * 3
     assert main(["grid", "run", str(grid), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
     assert "0 run, 24 already done" in capsys.readouterr().out
+
+
+def test_certification_jobs_store_the_certificate_of_each_bdr_run(tmp_path, capsys):
+    from tirl.certificates import certify_run
+    from tirl.train import EVAL_SEED
+
+    grid = tmp_path / "certified.yaml"
+    grid.write_text(TINY.read_text().replace("seeds: [0, 1]", "seeds: [0]").replace("[random, action-diff]", "[random]")
+                    + "certify: {episodes: 2, max_steps: 40}\n")
+    plan = expand(grid, tmp_path / "runs")
+    assert [(j.eps, j.episodes) for j in plan.certify] == [(0.3, 2)]  # the BDR run only: SAC has no certificate
+    db = tmp_path / "c.db"
+    assert main(["grid", "run", str(grid), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
+    (row,) = Store(db).certificates()
+    run_dir = Path(next(r["run_dir"] for r in Store(db).runs() if r["defense"] == "bdr"))
+    direct = certify_run(run_dir, 0.3, 2, EVAL_SEED, 40)
+    assert row["status"] == "done" and row["steps"] == direct["steps"] > 0
+    assert row["certified"] == direct["certified"] and json.loads(row["radius"]) == direct["radius"]
+    capsys.readouterr()
+    assert main(["report", "--db", str(db)]) == 0
+    section = capsys.readouterr().out.split("## Certified steps")[1]
+    assert "| SAC-TIRL-BDR (1 seed) |" in section and "| SAC (" not in section
+    assert f"{direct['certified']:.3f} ± 0.000" in section
+
+
+@pytest.mark.parametrize("certify, named", [("certify: {episodes: 0}", "certify.episodes must be >= 1"),
+                                            ("certify: {eps: 0.1}", "certify"), ("certify: 3", "certify must be")])
+def test_bad_certify_entry_is_exit_2(tmp_path, capsys, certify, named):
+    grid = tmp_path / "bad.yaml"
+    grid.write_text(TINY.read_text() + certify + "\n")
+    assert main(["grid", "run", str(grid), "--db", str(tmp_path / "b.db"), "--root", str(tmp_path / "runs")]) == 2
+    assert named in capsys.readouterr().err and not (tmp_path / "b.db").exists()

@@ -5,14 +5,16 @@ grouped by their config without the seed), columns = Natural, the attacks, Avera
 attacks together, as the paper) and Worst (the lowest attacked return, as the robust-RL literature
 reports). A cell is mean +- std (ddof=0) over seeds of each run's mean episode return; bold within
 5% of the column's best (tirl.table). The 95% CIs are scipy's percentile bootstrap over seeds with
-a fixed generator, so the output is deterministic. Plots: return vs eps per attack for each swept
+a fixed generator, so the output is deterministic. The adaptive attacks (tirl.attacks.search) get a
+table of their own under each setting's, beside the paper attacks' Worst; the certificates stored by
+grid certification jobs a table per environment. Plots: return vs eps per attack for each swept
 hyperparameter (the paper's bW and K ablation figures), and training curves from evals.jsonl.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -62,6 +64,7 @@ class Results:
 
     runs: dict[str, dict[str, Any]]
     evaluations: list[dict[str, Any]]
+    certificates: list[dict[str, Any]] = field(default_factory=list)
 
 
 def load_results(store: Store, envs: Iterable[str] | None = None) -> Results:
@@ -76,7 +79,8 @@ def load_results(store: Store, envs: Iterable[str] | None = None) -> Results:
     evaluations = [denoised(e, runs) for e in store.evaluations() if e["run"] in runs]
     for h, (label, order) in method_labels(runs).items():
         runs[h]["method"], runs[h]["order"] = label, order
-    return Results(runs, evaluations)
+    certificates = [c for c in store.certificates() if c["status"] == "done" and c["run"] in runs]
+    return Results(runs, evaluations, certificates)
 
 
 def denoised(evaluation: dict[str, Any], runs: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -246,6 +250,16 @@ def cost_rows(results: Results) -> dict[str, Rows]:
     return out
 
 
+def certificate_rows(results: Results) -> dict[str, Rows]:
+    """Per env: method -> the fraction of clean steps certified at each eps, and the median certified eps of a state."""
+    per_env: dict[str, dict[str, dict[str, float]]] = {}
+    for c in sorted(results.certificates, key=lambda c: (c["eps"], c["episodes"])):
+        cells = per_env.setdefault(results.runs[c["run"]]["env"], {}).setdefault(c["run"], {})
+        cells[f"certified fraction (eps {c['eps']:g}, {c['episodes']} episodes)"] = c["certified"]
+        cells["median certified eps"] = json.loads(c["radius"])["quantiles"]["0.5"]
+    return {env: by_method(results, per_run) for env, per_run in sorted(per_env.items())}
+
+
 def latex_escape(text: str) -> str:
     for plain, tex in (("\\", r"\textbackslash{}"), ("_", r"\_"), ("&", r"\&"), ("%", r"\%"), ("±", r"$\pm$")):
         text = text.replace(plain, tex)
@@ -311,6 +325,14 @@ def render(results: Results, fmt_name: str = "md", paper: bool = False) -> str:
     for env, rows in cost_rows(results).items():
         parts.append(heading(env, 3, fmt_name))
         parts.append(table(mean_std(rows), columns_of_cost(rows), fmt_name, 2, highlight=False))
+    certificates = certificate_rows(results)
+    if certificates:
+        parts.append(heading("Certified steps (exact BDR/VQ certificates along clean evaluation episodes)", 2,
+                             fmt_name))
+    for env, rows in certificates.items():
+        parts.append(heading(env, 3, fmt_name))
+        labelled = {with_seeds(m, len(next(iter(cells.values())))): cells for m, cells in rows.items()}
+        parts.append(table(mean_std(labelled), columns_of(labelled), fmt_name, 3, highlight=False))
     return "\n\n".join(parts) + "\n"
 
 

@@ -18,13 +18,14 @@
       episodes: 50
       max_steps: null                 # cap on episode length
       options: {steps: 10}            # PGD options
+    certify: {episodes: 10}           # exact certificates of the BDR/VQ runs at each eval eps (tirl certify)
     threads: 1                        # torch threads per job
     ensemble: false                   # true: a cell's seeds train as one batched ensemble (not VQ, PA-ATLA)
 
 Every training job is identified by the hash of its resolved TrainConfig, so the same cell in two
 grids is one run. A denoiser job fits TIRL-AED or TIRL-VAED to a finished run's replay buffer. An
 evaluation job is (run, test-time denoiser or none, attack) over every threat x eps cell; the clean
-("natural") arm is a job of its own. `run_grid` schedules jobs on a backend as their dependencies
+("natural") arm is a job of its own; a certification job is (BDR or VQ run, eps). `run_grid` schedules jobs on a backend as their dependencies
 finish; jobs already done in the database are skipped, so re-running a grid resumes it.
 """
 
@@ -50,7 +51,9 @@ SA, ATLA = ("sa_reg", "sa_eps", "sa_steps"), ("atla_steps", "atla_eps", "atla_ev
 ROBUST_TRAINING = SA + ATLA  # SAC-SA's regularizer and PA-ATLA's adversary, combinable with any defense
 DEFENSE_PARAMS = {"none": ROBUST_TRAINING, "bdr": ("bin_width", "bdr_mode", *ROBUST_TRAINING),
                   "vq": ("codebook_size", "vq_mode", *ROBUST_TRAINING)}
-TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "denoisers", "evaluate", "threads", "ensemble")
+TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "denoisers", "evaluate", "certify", "threads", "ensemble")
+CERTIFY_KEYS = ("episodes", "max_steps")
+CERTIFIABLE = ("bdr", "vq")  # the transforms with an exact certificate (tirl.certify)
 DENOISERS = ("aed", "vaed")  # test-time defenses fitted after training (tirl.denoiser)
 FIXED_TRAIN_KEYS = ("env_id", "defense", "seed")  # set by the grid's axes, not by `train:`
 EVAL_KEYS = ("attacks", "eps", "threats", "episodes", "max_steps", "seed", "options", "budget")
@@ -146,6 +149,24 @@ class EvalJob:
 
 
 @dataclass
+class CertifyJob:
+    """Certify a finished BDR/VQ run at one eps along its clean evaluation episodes (tirl certify)."""
+
+    hash: str
+    run: str  # the training job's hash
+    run_dir: str
+    eps: float
+    episodes: int
+    max_steps: int | None
+    threads: int = 1
+    deps: tuple[str, ...] = ()
+
+    @property
+    def label(self) -> str:
+        return f"certify {Path(self.run_dir).name} eps={self.eps:g}"
+
+
+@dataclass
 class Plan:
     """A grid expanded: its name, and its jobs in dependency order."""
 
@@ -154,10 +175,11 @@ class Plan:
     train: list[TrainJob] = field(default_factory=list)
     denoise: list[DenoiserJob] = field(default_factory=list)
     evaluate: list[EvalJob] = field(default_factory=list)
+    certify: list[CertifyJob] = field(default_factory=list)
 
     @property
-    def jobs(self) -> list[TrainJob | DenoiserJob | EvalJob]:
-        return [*self.train, *self.denoise, *self.evaluate]
+    def jobs(self) -> list[TrainJob | DenoiserJob | EvalJob | CertifyJob]:
+        return [*self.train, *self.denoise, *self.evaluate, *self.certify]
 
 
 def digest(obj: Any) -> str:
@@ -231,6 +253,7 @@ def expand(path: Path, root: Path) -> Plan:
     check_keys(f"{where}: train", base, train_keys())
     settings = eval_settings(where, grid.get("evaluate") or {})
     denoisers = denoiser_settings(where, grid.get("denoisers") or {})
+    certify = certify_settings(where, grid.get("certify"))
     if not isinstance(grid.get("ensemble", False), bool):
         raise UsageError(f"{where}: ensemble must be true or false, got {grid['ensemble']!r}")
     plan = Plan(str(name), ensemble=grid.get("ensemble", False))
@@ -242,6 +265,8 @@ def expand(path: Path, root: Path) -> Plan:
             plan.train.append(job)
             eps = eps_for(where, settings["eps"], env)
             plan.evaluate += eval_jobs(job, settings, eps, threads)
+            if certify is not None and defense in CERTIFIABLE:
+                plan.certify += [certify_job(job, e, certify, threads) for e in eps if e > 0]
             plain = defense == "none" and not job.config["sa_reg"] and not job.config["atla_steps"]
             for denoiser, options in denoisers.items() if plain else ():
                 fit = DenoiserJob(digest({"run": job.hash, "denoiser": denoiser, "options": options}), job.hash,
@@ -249,6 +274,27 @@ def expand(path: Path, root: Path) -> Plan:
                 plan.denoise.append(fit)
                 plan.evaluate += eval_jobs(job, settings, eps, threads, fit)
     return dedupe(plan)
+
+
+def certify_settings(where: str, given: Any) -> dict[str, Any] | None:
+    """The `certify:` entry checked ({episodes: N, max_steps: M}); None where the grid certifies nothing."""
+    if given is None or given is False:
+        return None
+    given = {} if given is True else given
+    if not isinstance(given, dict):
+        raise UsageError(f"{where}: certify must be true or a mapping with keys {', '.join(CERTIFY_KEYS)}, got {given!r}")
+    check_keys(f"{where}: certify", given, CERTIFY_KEYS)
+    s = {"episodes": 10, "max_steps": None, **given}
+    if as_list(f"{where}: certify.episodes", s["episodes"], int)[0] < 1:
+        raise UsageError(f"{where}: certify.episodes must be >= 1, got {s['episodes']}")
+    if s["max_steps"] is not None and as_list(f"{where}: certify.max_steps", s["max_steps"], int)[0] < 1:
+        raise UsageError(f"{where}: certify.max_steps must be >= 1, got {s['max_steps']}")
+    return s
+
+
+def certify_job(run: TrainJob, eps: float, s: dict[str, Any], threads: int) -> CertifyJob:
+    h = digest({"run": run.hash, "certify": eps, "episodes": s["episodes"], "max_steps": s["max_steps"]})
+    return CertifyJob(h, run.hash, run.run_dir, float(eps), int(s["episodes"]), s["max_steps"], threads, (run.hash,))
 
 
 def denoiser_settings(where: str, given: Any) -> dict[str, dict[str, Any]]:
@@ -371,6 +417,7 @@ def dedupe(plan: Plan) -> Plan:
     plan.train = list({j.hash: j for j in plan.train}.values())
     plan.denoise = list({j.hash: j for j in plan.denoise}.values())
     plan.evaluate = list({j.hash: j for j in plan.evaluate}.values())
+    plan.certify = list({j.hash: j for j in plan.certify}.values())
     return plan
 
 
@@ -384,20 +431,22 @@ def register(plan: Plan, store: Store) -> None:
                                           "params": json.dumps(params, sort_keys=True), "seed": c["seed"],
                                           "config": canonical(c), "run_dir": job.run_dir})
         dirs[job.hash] = job.run_dir
-    for job in [*plan.denoise, *plan.evaluate]:
+    for job in [*plan.denoise, *plan.evaluate, *plan.certify]:
         job.run_dir = dirs[job.run]
         if isinstance(job, DenoiserJob):
             store.register_denoiser(job.hash, job.run, job.defense)
+        elif isinstance(job, CertifyJob):
+            store.register_certificate(job.hash, job.run, job.eps, job.episodes)
         else:
             store.register_eval_job(job.hash, job.run, job.attack)
 
 
 def job_states(store: Store) -> dict[str, dict[str, Any]]:
     """hash -> runs or eval_jobs row, for every job in the database."""
-    return {row["hash"]: row for row in [*store.runs(), *store.denoisers(), *store.eval_jobs()]}
+    return {row["hash"]: row for row in [*store.runs(), *store.denoisers(), *store.eval_jobs(), *store.certificates()]}
 
 
-PRIORITY = {EvalJob: 0, DenoiserJob: 1, TrainJob: 2, TrainGroup: 2}  # finish trained runs before training more
+PRIORITY = {EvalJob: 0, CertifyJob: 0, DenoiserJob: 1, TrainJob: 2, TrainGroup: 2}  # finish trained runs before training more
 
 
 def group_of(job: TrainJob, todo: dict[str, Any]) -> TrainGroup | TrainJob:
@@ -418,7 +467,7 @@ def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
     todo = {j.hash: j for j in plan.jobs if j.hash not in finished}
     counts = {"skipped": len(plan.jobs) - len(todo), "done": 0, "failed": 0, "blocked": 0}
     failed: set[str] = set()
-    flying: dict[Any, TrainJob | TrainGroup | DenoiserJob | EvalJob] = {}
+    flying: dict[Any, TrainJob | TrainGroup | DenoiserJob | EvalJob | CertifyJob] = {}
     retry_at: dict[str, float] = {}
     while todo or flying:
         now = time.monotonic()
@@ -468,10 +517,12 @@ def status_lines(plan: Plan, store: Store | None) -> list[str]:
     now = time.time()
     lines = [f"grid {plan.name}: {len(plan.train)} training jobs, "
              + (f"{len(plan.denoise)} denoiser jobs, " if plan.denoise else "")
-             + f"{len(plan.evaluate)} evaluation jobs"]
+             + f"{len(plan.evaluate)} evaluation jobs"
+             + (f", {len(plan.certify)} certification jobs" if plan.certify else "")]
     details = []
-    kinds = (("training", plan.train), ("denoiser", plan.denoise), ("evaluation", plan.evaluate))
-    for kind, jobs in (k for k in kinds if k[1] or k[0] != "denoiser"):
+    kinds = (("training", plan.train), ("denoiser", plan.denoise), ("evaluation", plan.evaluate),
+             ("certification", plan.certify))
+    for kind, jobs in (k for k in kinds if k[1] or k[0] in ("training", "evaluation")):
         counts = dict.fromkeys(("done", "running", "failed", "pending"), 0)
         for job in jobs:
             state = job_status(states.get(job.hash), now)

@@ -2,7 +2,7 @@
 
 A job claims its row, keeps a heartbeat while it works, and records its result in one transaction.
 Training resumes the run's newest checkpoint; a denoiser job refits from the replay buffer (its file
-is written atomically); evaluation skips the cells already stored, so a job
+is written atomically); certification reruns whole; evaluation skips the cells already stored, so a job
 killed half-way and run again redoes only what is missing and never stores a cell twice.
 """
 
@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tirl.experiments.grid import NATURAL, DenoiserJob, EvalJob, TrainGroup, TrainJob, config_digest
+from tirl.experiments.grid import NATURAL, CertifyJob, DenoiserJob, EvalJob, TrainGroup, TrainJob, config_digest
 from tirl.experiments.store import BUSY, CLAIMED, DONE, FAILED, Store, owner_id
 
 HEARTBEAT_S = 5.0
@@ -47,10 +47,10 @@ def one_line(error: BaseException) -> str:
     return f"{type(error).__name__}: {text[0][:300] if text else ''}"
 
 
-TABLES = {TrainJob: "runs", DenoiserJob: "denoisers", EvalJob: "eval_jobs"}
+TABLES = {TrainJob: "runs", DenoiserJob: "denoisers", EvalJob: "eval_jobs", CertifyJob: "certificates"}
 
 
-def run_job(job: TrainJob | TrainGroup | DenoiserJob | EvalJob, db: str) -> tuple[str, str]:
+def run_job(job: TrainJob | TrainGroup | DenoiserJob | EvalJob | CertifyJob, db: str) -> tuple[str, str]:
     """Claim, run and record one job: (DONE | FAILED | BUSY, a short message)."""
     import torch
 
@@ -65,7 +65,7 @@ def run_job(job: TrainJob | TrainGroup | DenoiserJob | EvalJob, db: str) -> tupl
     t0 = time.perf_counter()
     with Heartbeat(store, table, job.hash, owner):
         try:
-            work = {TrainJob: train, DenoiserJob: fit_denoiser}.get(type(job))
+            work = {TrainJob: train, DenoiserJob: fit_denoiser, CertifyJob: certify}.get(type(job))
             facts = work(job) if work is not None else evaluate(job, store)
         except Exception as e:
             store.finish(table, job.hash, owner, error=one_line(e))
@@ -146,6 +146,17 @@ def fit_denoiser(job: DenoiserJob) -> dict[str, Any]:
     config = DenoiserConfig(kind=DEFENSE_KIND[job.defense], **json.loads(job.options))
     train_denoiser(Path(job.run_dir), config, progress=False)
     return {"wall_s": time.perf_counter() - t0}
+
+
+def certify(job: CertifyJob) -> dict[str, Any]:
+    """The run's certified-step fraction and certified radii at the job's eps, for the certificates table."""
+    from tirl.certificates import certify_run
+    from tirl.train import EVAL_SEED
+
+    t0 = time.perf_counter()
+    result = certify_run(Path(job.run_dir), job.eps, job.episodes, EVAL_SEED, job.max_steps)
+    return {"steps": result["steps"], "certified": result["certified"], "radius": json.dumps(result["radius"]),
+            "wall_s": time.perf_counter() - t0}
 
 
 def evaluate(job: EvalJob, store: Store) -> dict[str, Any]:

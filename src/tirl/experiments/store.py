@@ -4,6 +4,7 @@ Tables:
   runs         one training job per config hash: env, defense, params, seed, status, checkpoint, speed
   denoisers    one denoiser-training job per (run, kind): TIRL-AED / TIRL-VAED fitted to a run's replay buffer
   eval_jobs    one evaluation job per (run, attack, settings): its status, for claims and `grid status`
+  certificates one certification job per (run, eps, episodes): BDR/VQ certified-step fraction and radii
   evaluations  one row per (run, attack, eps, threat, episodes, options): per-episode returns and diagnostics
 Every write is one `BEGIN IMMEDIATE` transaction on a fresh connection, so several processes (local
 workers, Ray tasks on this host) may write at once; writers queue on the lock for up to BUSY_MS.
@@ -30,7 +31,7 @@ from tirl.errors import UsageError
 BUSY_MS = 60_000
 STALE_S = 120.0
 STATUSES = ("pending", "running", "done", "failed")
-JOB_TABLES = ("runs", "denoisers", "eval_jobs")
+JOB_TABLES = ("runs", "denoisers", "eval_jobs", "certificates")
 CLAIMED, DONE, BUSY, FAILED = "claimed", "done", "busy", "failed"
 EVAL_KEY = ("run", "attack", "eps", "threat", "episodes", "options")
 EVAL_FIELDS = EVAL_KEY + ("returns", "lengths", "mean", "action_diff", "unchanged", "wall_s", "prepare_s")
@@ -73,6 +74,21 @@ CREATE TABLE IF NOT EXISTS eval_jobs (
   error TEXT,
   owner TEXT,
   heartbeat REAL,
+  updated REAL
+);
+CREATE TABLE IF NOT EXISTS certificates (
+  hash TEXT PRIMARY KEY,
+  run TEXT NOT NULL REFERENCES runs(hash),
+  eps REAL NOT NULL,
+  episodes INTEGER NOT NULL,
+  status TEXT NOT NULL DEFAULT 'pending' CHECK (status IN ('pending', 'running', 'done', 'failed')),
+  error TEXT,
+  owner TEXT,
+  heartbeat REAL,
+  steps INTEGER,
+  certified REAL,
+  radius TEXT,
+  wall_s REAL,
   updated REAL
 );
 CREATE TABLE IF NOT EXISTS evaluations (
@@ -195,6 +211,11 @@ class Store:
             db.execute("INSERT INTO eval_jobs (hash, run, attack, updated) VALUES (?, ?, ?, ?) "
                        "ON CONFLICT (hash) DO NOTHING", (hash_, run, attack, time.time()))
 
+    def register_certificate(self, hash_: str, run: str, eps: float, episodes: int) -> None:
+        with self.transaction() as db:
+            db.execute("INSERT INTO certificates (hash, run, eps, episodes, updated) VALUES (?, ?, ?, ?, ?) "
+                       "ON CONFLICT (hash) DO NOTHING", (hash_, run, eps, episodes, time.time()))
+
     def register_denoiser(self, hash_: str, run: str, kind: str) -> None:
         with self.transaction() as db:
             db.execute("INSERT INTO denoisers (hash, run, kind, updated) VALUES (?, ?, ?, ?) "
@@ -254,6 +275,9 @@ class Store:
 
     def eval_jobs(self) -> list[dict[str, Any]]:
         return self.query("SELECT * FROM eval_jobs ORDER BY hash")
+
+    def certificates(self) -> list[dict[str, Any]]:
+        return self.query("SELECT * FROM certificates ORDER BY hash")
 
     def evaluations(self) -> list[dict[str, Any]]:
         """Every evaluation cell, per-episode lists decoded, in key order."""
