@@ -1,6 +1,4 @@
-# RESULTS.md's adaptive attacks on SAC, BDR and VQ runs of grids/results-ip.yaml (same configs, so nothing
-# retrains; SAC-SA and the denoisers are left out for machine time: IP's 1000-step episodes make random-search
-# the costliest evaluation here):
+# RESULTS.md's adaptive attacks on the runs of grids/results-ip.yaml (same configs, so nothing retrains):
 # gradient-free searches through each agent's own T, white-box by nature, that rule out gradient masking.
 # The grid plans codeword for the VQ runs only and bin-flip for the BDR runs only; random-search for all;
 # and the exact certificates of the BDR and VQ runs at the same eps along 10 clean episodes (`certify:`).
@@ -9,11 +7,12 @@
 name: results-ip
 envs: [InvertedPendulum-v5]
 defenses:
-  none: {}
+  none: [{}, {sa_reg: 0.5}]
   bdr: {}
   vq: {codebook_size: 5000}
 seeds: [1, 2, 3]
 train: {steps: 10000}
+denoisers: [aed, vaed]
 evaluate:
   attacks: [codeword, bin-flip, random-search]
   threats: [white]
