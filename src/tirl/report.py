@@ -161,7 +161,7 @@ def by_method(results: Results, per_run: dict[str, dict[str, float]]) -> Rows:
 def paper_cells(per_run: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
     """The runs of one setting that are complete: with their natural return and every paper attack any
     run has there (a grid stopped half-way shows its finished runs); plus their Average and Worst."""
-    attacks = {a for cells in per_run.values() for a in cells if a in PAPER_ATTACKS}
+    attacks = sorted({a for cells in per_run.values() for a in cells if a in PAPER_ATTACKS}, key=column_rank)
     complete = {}
     for run, cells in per_run.items():
         if NATURAL in cells and attacks and all(a in cells for a in attacks):
