@@ -237,7 +237,7 @@ def test_denoisers_and_sa_in_a_grid_are_rows_of_their_own(tmp_path, capsys):
     assert len(store.evaluations()) == 4 * 3  # (SAC, SAC-SA, +aed, +vaed) x (natural, random, min-q)
     capsys.readouterr()
     assert main(["report", "--db", str(db)]) == 0
-    rows = [line.split(" | ")[0] for line in capsys.readouterr().out.split("95% bootstrap")[0].splitlines()
+    rows = [line.split(" | ")[0] for line in capsys.readouterr().out.split("## Computational cost")[0].splitlines()
             if line.startswith("| SAC")]
     assert rows == ["| SAC (1 seed)", "| SAC-TIRL-AED (1 seed)", "| SAC-TIRL-VAED (1 seed)", "| SAC-SA (1 seed)"]
 

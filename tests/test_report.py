@@ -118,6 +118,7 @@ def test_paper_table_is_quoted_under_ours_for_the_same_setting(tmp_path):
     assert quoted[2] == "| SAC | **1000 ± 0** | 736 ± 317 | 594 | 89 |"  # Average and Worst over all six columns
     assert len(quoted) == 2 + 5 and "Table 3" not in text and text.count("The paper") == 1  # not at eps 0.2
     assert "The paper" not in render(load_results(store), "md")
+    assert "bootstrap CI" not in text  # one seed per row: no CI table to show
 
 
 def test_a_run_missing_an_attack_stays_out_of_that_table(tmp_path):
@@ -161,9 +162,12 @@ def test_a_sweep_with_fewer_attacks_still_draws_every_eps(tmp_path):
 
     store = Store(fixed_database(tmp_path))
     add_cells(store, "bdr", "robust-sarsa", "gray", 0.15, 0.2)  # BDR runs only: SAC and VQ lack RS at 0.15
+    sac = sorted(r["hash"] for r in store.runs() if r["env"] == "Hopper-v5" and r["defense"] == "none")
+    with store.transaction() as db:  # one SAC seed evaluated at eps 0.15 only: not part of the sweep
+        db.execute("DELETE FROM evaluations WHERE run = ? AND attack = 'min-q' AND eps = 0.075", (sac[0],))
     results = load_results(store, ["Hopper-v5"])
     assert "| SAC (3 seeds) |" not in render(results, "md").split("eps = 0.15, 2 episodes")[1]
-    min_q = ablation_series(results)[("Hopper-v5", "gray")]["min-q"]
-    assert sorted(min_q["SAC"]) == [0.0, 0.075, 0.15] and len(min_q["SAC"][0.15]) == 3
-    assert sorted(ablation_series(results)[("Hopper-v5", "gray")]["robust-sarsa"]) == [
-        "SAC-TIRL-BDR (bin_width=0.1)", "SAC-TIRL-BDR (bin_width=0.3)"]
+    series = ablation_series(results)[("Hopper-v5", "gray")]
+    assert sorted(series["min-q"]["SAC"]) == [0.0, 0.075, 0.15]
+    assert [len(series["min-q"]["SAC"][e]) for e in (0.0, 0.075, 0.15)] == [2, 2, 2]  # the same seeds at every eps
+    assert len(series["action-diff"]["SAC"][0.15]) == 3 and "robust-sarsa" not in series  # RS at one eps only

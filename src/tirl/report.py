@@ -313,9 +313,10 @@ def render(results: Results, fmt_name: str = "md", paper: bool = False) -> str:
         for quoted in PAPER.get((setting.env, setting.threat, setting.eps), []) if paper else []:
             parts.append(f"The paper, {quoted.name} ({protocol(setting.env)}; its numbers, not ours):")
             parts.append(table(quoted.rows, [c for c in columns if c in ORDER], fmt_name, digits, format_quoted))
-        parts.append("95% bootstrap CI of the mean over seeds:" if fmt_name == "md"
-                     else r"\par 95\% bootstrap CI of the mean over seeds:\par")
-        parts.append(table(ci_rows(rows), columns, fmt_name, digits, format_ci, highlight=False))
+        if any(len(cells[NATURAL]) > 1 for cells in rows.values()):  # a CI needs two seeds or more
+            parts.append("95% bootstrap CI of the mean over seeds:" if fmt_name == "md"
+                         else r"\par 95\% bootstrap CI of the mean over seeds:\par")
+            parts.append(table(ci_rows(rows), columns, fmt_name, digits, format_ci, highlight=False))
         if setting in adaptive:
             parts.append(ADAPTIVE_NOTE if fmt_name == "md" else rf"\par {latex_escape(ADAPTIVE_NOTE)}\par")
             found = {with_seeds(m, len(cells["worst"])): cells for m, cells in adaptive[setting].items()}
@@ -351,31 +352,38 @@ def write_report(results: Results, text: str, fmt_name: str, out: Path) -> list[
     return [path, *ablation_plots(results, out), *training_plots(results, out)]
 
 
-def plot_band(ax, points: dict[float, list[float]], label: str, marker: str | None = None) -> None:
+def plot_band(ax, points: dict[float, list[float]], label: str, marker: str | None = None,
+              color: str | None = None) -> None:
     """Mean over seeds with a +- std band."""
     xs = sorted(points)
     ys = np.array([np.mean(points[x]) for x in xs])
     sd = np.array([np.std(points[x]) for x in xs])
-    ax.plot(xs, ys, marker=marker, label=label)
-    ax.fill_between(xs, ys - sd, ys + sd, alpha=0.2)
+    line, = ax.plot(xs, ys, marker=marker, label=label, color=color)
+    ax.fill_between(xs, ys - sd, ys + sd, alpha=0.2, color=line.get_color())
 
 
 Series = dict[tuple[str, str], dict[str, dict[str, dict[float, list[float]]]]]
 
 
 def ablation_series(results: Results) -> Series:
-    """(env, threat) -> attack -> method -> eps -> per-run returns, eps 0 the natural return; from every
-    evaluated cell, complete row or not (a sweep evaluates fewer attacks than the main table)."""
-    series: Series = {}
+    """(env, threat) -> attack -> method -> eps -> per-run returns, eps 0 the natural return; from the runs
+    swept over eps under that attack (two or more eps), complete row or not (a sweep evaluates fewer
+    attacks than the main table), so each point of a line averages the same seeds."""
+    lines: dict[tuple[str, str, str, str], dict[float, float]] = {}
     for setting, per_run in run_cells(results).items():
-        for method, cells in by_method(results, per_run).items():
-            for attack, values in cells.items():
-                if attack != NATURAL:
-                    line = series.setdefault((setting.env, setting.threat), {}).setdefault(attack, {}).setdefault(
-                        method, {})
-                    line[setting.eps] = values
-                    if NATURAL in cells:
-                        line[0.0] = cells[NATURAL]
+        for run, cells in per_run.items():
+            for attack in cells.keys() - {NATURAL}:
+                line = lines.setdefault((setting.env, setting.threat, attack, run), {})
+                line[setting.eps] = cells[attack]
+                if NATURAL in cells:
+                    line[0.0] = cells[NATURAL]
+    series: Series = {}
+    for (env, threat, attack, run), line in sorted(lines.items()):
+        if len(line.keys() - {0.0}) >= 2:
+            points = series.setdefault((env, threat), {}).setdefault(attack, {}).setdefault(
+                results.runs[run]["method"], {})
+            for eps, value in line.items():
+                points.setdefault(eps, []).append(value)
     return series
 
 
@@ -393,9 +401,9 @@ def ablation_plots(results: Results, out: Path) -> list[Path]:
             names = sorted(attacks, key=column_rank)
             fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.2), squeeze=False)
             for ax, attack in zip(axes[0], names):
-                for method in shown:
+                for i, method in enumerate(shown):  # one colour per method in every panel
                     if method in attacks[attack]:
-                        plot_band(ax, attacks[attack][method], method, marker="o")
+                        plot_band(ax, attacks[attack][method], method, marker="o", color=f"C{i % 10}")
                 ax.set(title=f"{LABELS.get(attack, attack)} ({threat}-box)", xlabel="eps", ylabel="return")
             axes[0][0].legend(fontsize=7)
             fig.suptitle(f"{env}: return vs eps for each {family}")
