@@ -105,17 +105,21 @@ def test_paper_table_is_quoted_under_ours_for_the_same_setting(tmp_path):
                         "config": canonical(config.to_json()), "run_dir": str(tmp_path / "run")})
     store.claim("runs", h, "fixture:1")
     store.finish("runs", h, "fixture:1", steps=1000, wall_s=10.0, steps_per_s=50.0)
-    for attack, threat, eps, mean in (("natural", "none", 0.0, 1000.0), ("min-q", "gray", 0.3, 400.0),
-                                      ("min-q", "gray", 0.2, 500.0)):
+    stronger = canonical({**json.loads(OPTIONS), "attack_options": {"steps": 50}})  # not the paper's PGD
+    for attack, threat, eps, mean, options in (
+            ("natural", "none", 0.0, 1000.0, OPTIONS), ("min-q", "gray", 0.3, 400.0, OPTIONS),
+            ("min-q", "gray", 0.2, 500.0, OPTIONS), ("natural", "none", 0.0, 1000.0, stronger),
+            ("min-q", "gray", 0.3, 100.0, stronger)):
         store.upsert_evaluation({"run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
-                                 "options": OPTIONS, "returns": [mean, mean], "lengths": [1000, 1000], "mean": mean,
+                                 "options": options, "returns": [mean, mean], "lengths": [1000, 1000], "mean": mean,
                                  "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
     text = render(load_results(store), "md", paper=True)
-    ours, theirs = text.split("eps = 0.3, 2 episodes")[1].split("The paper, Table 2 (gray-box)")[:2]
+    ours, theirs = text.split("eps = 0.3, 2 episodes\n")[1].split("The paper, Table 2 (gray-box)")[:2]
     assert "| SAC (1 seed) | **1000 ± 0** | **400 ± 0** | **700 ± 0** | **400 ± 0** |" in ours
     quoted = theirs.split("\n\n")[1].splitlines()
     assert quoted[0] == "| Method | Natural | Min Q | Average | Worst |"
     assert quoted[2] == "| SAC | **1000 ± 0** | 736 ± 317 | 594 | 89 |"  # Average and Worst over all six columns
+    assert "attack_options={'steps': 50}" in text  # that table is there, unquoted
     assert len(quoted) == 2 + 5 and "Table 3" not in text and text.count("The paper") == 1  # not at eps 0.2
     assert "The paper" not in render(load_results(store), "md")
     assert "bootstrap CI" not in text  # one seed per row: no CI table to show

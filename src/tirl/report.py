@@ -310,7 +310,8 @@ def render(results: Results, fmt_name: str = "md", paper: bool = False) -> str:
         digits = digits_for(scores)
         parts.append(heading(setting.heading, 3, fmt_name))
         parts.append(table(scores, columns, fmt_name, digits))
-        for quoted in PAPER.get((setting.env, setting.threat, setting.eps), []) if paper else []:
+        quotable = paper and not json.loads(setting.options)["attack_options"]  # the paper's PGD settings only
+        for quoted in PAPER.get((setting.env, setting.threat, setting.eps), []) if quotable else []:
             parts.append(f"The paper, {quoted.name} ({protocol(setting.env)}; its numbers, not ours):")
             parts.append(table(quoted.rows, [c for c in columns if c in ORDER], fmt_name, digits, format_quoted))
         if any(len(cells[NATURAL]) > 1 for cells in rows.values()):  # a CI needs two seeds or more
