@@ -9,7 +9,7 @@ defenses:
   none: {}
   bdr: {}
   vq: {codebook_size: 5000}
-seeds: [1, 2, 3]
+seeds: [1, 2, 3, 4, 5]
 train: {steps: 10000}
 evaluate:
   attacks: [min-q]

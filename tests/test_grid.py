@@ -186,14 +186,17 @@ def test_shipped_grids_expand_and_share_cells(tmp_path):
 
 
 
-@pytest.mark.parametrize("main_grid, extra", [("results-ip", ["results-ip-adaptive"]),
-                                              ("results-reacher", ["results-reacher-adaptive", "results-reacher-ablation"])])
-def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra):
+@pytest.mark.parametrize("main_grid, extra, shared_runs", [
+    ("results-ip", "results-ip-adaptive", "all"),
+    ("results-ip", "results-ip-pgd50", 15),                    # SAC, BDR, VQ x 5 seeds
+    ("results-reacher", "results-reacher-adaptive", "all"),
+    ("results-reacher", "results-reacher-ablation", 3),        # SAC, bW 0.4, K 1e4 at seed 1
+    ("results-hopper", "results-hopper-adaptive", "all"),
+])
+def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
     main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}
-    for name in extra:
-        plan = expand(ROOT / "grids" / f"{name}.yaml", tmp_path)
-        shared = main_runs & {j.hash for j in plan.train}
-        assert shared == main_runs if "adaptive" in name else len(shared) == 3  # ablation: SAC, bW 0.4, K 1e4
+    shared = main_runs & {j.hash for j in expand(ROOT / "grids" / f"{extra}.yaml", tmp_path).train}
+    assert shared == main_runs if shared_runs == "all" else len(shared) == shared_runs
 
 
 def test_adaptive_attacks_are_planned_only_for_the_transform_they_search(tmp_path):
