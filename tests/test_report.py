@@ -135,6 +135,17 @@ def test_a_run_missing_an_attack_stays_out_of_that_table(tmp_path):
     assert "| SAC-TIRL-VQ (1 seed) |" in low and "| SAC-TIRL-VQ (2 seeds) |" in high
 
 
+def test_a_run_that_predates_a_config_key_shares_its_methods_row(tmp_path):
+    store = Store(fixed_database(tmp_path))
+    old = next(r for r in store.runs() if r["defense"] == "none" and r["seed"] == 0)
+    config = json.loads(old["config"])
+    del config["precision"]  # as stored by runs made before the key existed
+    with store.transaction() as db:
+        db.execute("UPDATE runs SET config = ? WHERE hash = ?", (canonical(config), old["hash"]))
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    assert "| SAC (3 seeds) |" in text and "precision" not in text
+
+
 def add_cells(store: Store, defense: str, attack: str, threat: str, eps: float, fraction: float) -> None:
     """Store `attack` cells for every Hopper run of `defense`: each run's natural return times fraction."""
     for run in (r for r in store.runs() if r["env"] == "Hopper-v5" and r["defense"] == defense):

@@ -97,7 +97,9 @@ def denoised(evaluation: dict[str, Any], runs: dict[str, dict[str, Any]]) -> dic
 
 
 def flat(config: dict[str, Any]) -> dict[str, Any]:
-    """A config as one level (sac.* nested keys prefixed), without the keys that do not define a method."""
+    """A config as one level (sac.* nested keys prefixed), without the keys that do not define a method;
+    keys a run predates read as their defaults, so old and new runs of one method share a row."""
+    config = TrainConfig.from_json(config).to_json()
     out = {k: v for k, v in config.items() if k not in BOOKKEEPING and k != "sac"}
     out.update({f"sac.{k}": tuple(v) if isinstance(v, list) else v for k, v in config.get("sac", {}).items()})
     return out
