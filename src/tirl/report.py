@@ -101,7 +101,7 @@ def flat(config: dict[str, Any]) -> dict[str, Any]:
     keys a run predates read as their defaults, so old and new runs of one method share a row."""
     config = TrainConfig.from_json(config).to_json()
     out = {k: v for k, v in config.items() if k not in BOOKKEEPING and k != "sac"}
-    out.update({f"sac.{k}": tuple(v) if isinstance(v, list) else v for k, v in config.get("sac", {}).items()})
+    out.update({f"sac.{k}": tuple(v) if isinstance(v, list) else v for k, v in config["sac"].items()})
     return out
 
 
