@@ -115,7 +115,7 @@ def test_paper_table_is_quoted_under_ours_for_the_same_setting(tmp_path):
                                  "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
     text = render(load_results(store), "md", paper=True)
     ours, theirs = text.split("eps = 0.3, 2 episodes\n")[1].split("The paper, Table 2 (gray-box)")[:2]
-    assert "| SAC (1 seed) | **1000 ± 0** | **400 ± 0** | **700 ± 0** | **400 ± 0** |" in ours
+    assert "| SAC (1 seed) | **1000** | **400** | **700** | **400** |" in ours  # no std over one seed
     quoted = theirs.split("\n\n")[1].splitlines()
     assert quoted[0] == "| Method | Natural | Min Q | Average | Worst |"
     assert quoted[2] == "| SAC | **1000 ± 0** | 736 ± 317 | 594 | 89 |"  # Average and Worst over all six columns

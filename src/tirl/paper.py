@@ -114,9 +114,3 @@ def protocol(env: str) -> str:
     """The paper's training setting for env, from Table 1 and its setup (our presets)."""
     p = preset(env)
     return f"MuJoCo v4, {p.train_steps:.0e} steps, bW = {p.bin_width:g}, K = {p.codebook_size:.0e}".replace("e+0", "e")
-
-
-def format_quoted(score: Score, digits: int) -> str:
-    """mean ± std, or the mean alone where the paper gives no std."""
-    mean, std = score
-    return f"{mean:.{digits}f}" if math.isnan(std) else f"{mean:.{digits}f} ± {std:.{digits}f}"

@@ -14,6 +14,7 @@ hyperparameter (the paper's bW and K ablation figures), and training curves from
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
@@ -23,7 +24,7 @@ import numpy as np
 from tirl.attacks import ADAPTIVE_ATTACKS, PAPER_ATTACKS
 from tirl.errors import UsageError
 from tirl.experiments.store import Store, canonical
-from tirl.paper import PAPER, format_quoted, protocol
+from tirl.paper import PAPER, protocol
 from tirl.plots import pyplot, save_figure
 from tirl.run import TrainConfig, method_name
 from tirl.table import LABELS, ORDER, Score, bold_cells, digits_for, format_score, markdown_table, row_rank
@@ -204,7 +205,9 @@ def columns_of(rows: Rows) -> list[str]:
 
 
 def mean_std(rows: Rows) -> dict[str, dict[str, Score]]:
-    return {m: {c: (float(np.mean(v)), float(np.std(v))) for c, v in cells.items()} for m, cells in rows.items()}
+    """Mean and std over seeds per cell; the std is NaN (not shown) for a single seed, where it is undefined."""
+    return {m: {c: (float(np.mean(v)), float(np.std(v)) if len(v) > 1 else math.nan) for c, v in cells.items()}
+            for m, cells in rows.items()}
 
 
 def bootstrap_ci(values: list[float]) -> Score | None:
@@ -315,7 +318,7 @@ def render(results: Results, fmt_name: str = "md", paper: bool = False) -> str:
         quotable = paper and not json.loads(setting.options)["attack_options"]  # the paper's PGD settings only
         for quoted in PAPER.get((setting.env, setting.threat, setting.eps), []) if quotable else []:
             parts.append(f"The paper, {quoted.name} ({protocol(setting.env)}; its numbers, not ours):")
-            parts.append(table(quoted.rows, [c for c in columns if c in ORDER], fmt_name, digits, format_quoted))
+            parts.append(table(quoted.rows, [c for c in columns if c in ORDER], fmt_name, digits))
         if any(len(cells[NATURAL]) > 1 for cells in rows.values()):  # a CI needs two seeds or more
             parts.append("95% bootstrap CI of the mean over seeds:" if fmt_name == "md"
                          else r"\par 95\% bootstrap CI of the mean over seeds:\par")

@@ -7,6 +7,7 @@ rule its Reacher rows (negative returns) follow.
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Iterable, Mapping, Protocol, Sequence
 
 Score = tuple[float, float]  # (mean, std) over runs
@@ -50,7 +51,9 @@ def near_best(values: Sequence[float], within: float = BOLD_WITHIN) -> list[bool
 
 
 def format_score(score: Score, digits: int) -> str:
-    return f"{score[0]:.{digits}f} ± {score[1]:.{digits}f}"
+    """mean ± std, or the mean alone where the std is undefined (NaN: one seed, or a quoted mean)."""
+    mean, std = score
+    return f"{mean:.{digits}f}" if math.isnan(std) else f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
 def digits_for(rows: Mapping[str, Mapping[str, Score]]) -> int:
