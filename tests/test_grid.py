@@ -185,6 +185,15 @@ def test_shipped_grids_expand_and_share_cells(tmp_path):
         assert len(main_runs & {j.hash for j in plans[name].train}) == 2 * 3
 
 
+def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_path):
+    plan = expand(ROOT / "grids" / "results-reduced.yaml", tmp_path)
+    env_of = {j.hash: j.config["env_id"] for j in plan.train}
+    assert sorted((j.config["env_id"], j.config["defense"]) for j in plan.train) == sorted(
+        (env, d) for env in ("Walker2d-v5", "HalfCheetah-v5", "Ant-v5") for d in ("none", "bdr", "vq"))
+    assert {(env_of[j.run], eps) for j in plan.evaluate for _, eps in j.cells if eps} == {
+        ("Walker2d-v5", 0.05), ("HalfCheetah-v5", 0.15), ("Ant-v5", 0.15)}
+
+
 
 @pytest.mark.parametrize("main_grid, extra, shared_runs", [
     ("results-ip", "results-ip-adaptive", "all"),
@@ -192,6 +201,7 @@ def test_shipped_grids_expand_and_share_cells(tmp_path):
     ("results-reacher", "results-reacher-adaptive", "all"),
     ("results-reacher", "results-reacher-ablation", 3),        # SAC, bW 0.4, K 1e4 at seed 1
     ("results-hopper", "results-hopper-adaptive", "all"),
+    ("results-hopper", "results-hopper-ablation", 2),          # SAC, bW 0.15 at seed 1
 ])
 def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
     main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}
