@@ -233,3 +233,23 @@ def test_a_codebook_larger_than_the_states_seen_starts_from_repeats_that_restart
     batch = torch.randn(256, 4, generator=torch.Generator().manual_seed(1))
     vq.learn(batch)
     assert len(torch.unique(vq.codebook, dim=0)) > 10  # the unused repeats restarted onto new states
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly(tmp_path: Path, monkeypatch, capsys) -> None:
+    class ClosedPipe:  # what `tirl grid status ... | head` leaves stdout as once head has exited
+        def __init__(self) -> None:
+            self.fd = os.open(tmp_path / "stdout", os.O_WRONLY | os.O_CREAT)
+
+        def write(self, text: str) -> int:
+            raise BrokenPipeError(errno.EPIPE, "Broken pipe")
+
+        def fileno(self) -> int:
+            return self.fd
+
+        def flush(self) -> None:
+            pass
+
+    grid = Path(__file__).parents[1] / "grids" / "tiny.yaml"
+    monkeypatch.setattr(sys, "stdout", ClosedPipe())
+    assert main(["grid", "status", str(grid), "--db", str(tmp_path / "t.db")]) == 141
+    assert capsys.readouterr().err == ""
