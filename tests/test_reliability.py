@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 import tracemalloc
+import warnings
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -253,3 +254,13 @@ def test_a_reader_that_goes_away_ends_the_command_quietly(tmp_path: Path, monkey
     monkeypatch.setattr(sys, "stdout", ClosedPipe())
     assert main(["grid", "status", str(grid), "--db", str(tmp_path / "t.db")]) == 141
     assert capsys.readouterr().err == ""
+
+
+def test_a_mujoco_warning_shows_once_not_once_per_environment(capfd) -> None:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("default")
+        for _ in range(3):  # HalfCheetah-v5's XML uses a deprecated compiler attribute
+            make_env("HalfCheetah-v5").close()
+    assert [str(w.message) for w in caught if "MuJoCo: " in str(w.message)] == [
+        next(str(w.message) for w in caught if "settotalmass" in str(w.message))]
+    assert "settotalmass" not in capfd.readouterr().err
