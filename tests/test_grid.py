@@ -300,7 +300,7 @@ def test_certification_jobs_store_the_certificate_of_each_bdr_run(tmp_path, caps
     assert main(["report", "--db", str(db)]) == 0
     section = capsys.readouterr().out.split("## Certified steps")[1]
     assert "| SAC-TIRL-BDR (1 seed) |" in section and "| SAC (" not in section
-    assert f"{direct['certified']:.3f} ± 0.000" in section
+    assert f"| SAC-TIRL-BDR (1 seed) | {direct['certified']:.3f} |" in section  # one seed: no std
 
 
 @pytest.mark.parametrize("certify, named", [("certify: {episodes: 0}", "certify.episodes must be >= 1"),
