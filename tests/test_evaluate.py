@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ from tirl.attacks import ATTACKS, Attack, AttackContext, Victim
 from tirl.cli import main
 from tirl.envs import make_env
 from tirl.evaluate import (ArmResult, EvalSettings, RunEvaluation, aggregate, episode_seeds, evaluate, group_key,
-                           run_arm)
+                           run_arm, summary_json)
 from tirl.run import RunDir, TrainConfig, load_agent
 from tirl.table import markdown_table, near_best, summary_tables
 
@@ -139,8 +140,17 @@ def test_aggregate_is_mean_and_population_std_of_per_run_means() -> None:
     assert scores["worst"] == (400, 100)  # per run: min(900, 300) = 300 and min(700, 500) = 500
     assert scores["attack-average"] == (600, 0)
     assert scores["average"] == pytest.approx(((2200 / 3 + 2000 / 3) / 2, (2200 / 3 - 2000 / 3) / 2))
-    assert bdr.scores["worst"] == (950, 0)
+    assert bdr.scores["worst"][0] == 950 and math.isnan(bdr.scores["worst"][1])  # one run: no std
     assert (none.method, bdr.method) == ("none", "bdr")
+
+
+def test_summary_json_is_strict_json_with_a_null_std_for_one_run() -> None:
+    two, one = aggregate([fake_run("a0", "none", 0, 1000, {"random": 900}),
+                          fake_run("a1", "none", 1, 800, {"random": 700}),
+                          fake_run("b0", "bdr", 0, 1000, {"random": 1000})])
+    assert json.loads(json.dumps(summary_json(two), allow_nan=False))["scores"]["random"]["std"] == 100
+    assert json.loads(json.dumps(summary_json(one), allow_nan=False))["scores"]["random"] == {
+        "mean": 1000, "std": None, "per_run": [1000]}
 
 
 def test_methods_sharing_a_name_are_told_apart_by_their_config() -> None:
@@ -167,7 +177,7 @@ def test_summary_tables_use_the_papers_row_order() -> None:
         s.method = name
     lines = summary_tables(summaries).splitlines()
     assert lines[0] == "### InvertedPendulum-v5, gray-box, eps = 0.1"
-    assert lines[4].startswith("| SAC | **1000 ± 0** | 300 ± 0 |") and lines[5].startswith("| SAC-TIRL-VQ |")
+    assert lines[4].startswith("| SAC | **1000** | 300 |") and lines[5].startswith("| SAC-TIRL-VQ |")  # 1 run each
 
 
 def test_near_best_handles_negative_returns_like_the_papers_reacher_rows() -> None:

@@ -36,6 +36,7 @@ from tirl.normalizer import Normalizer
 from tirl.presets import preset
 from tirl.provenance import provenance
 from tirl.run import TrainConfig, load_agent, method_name
+from tirl.table import seed_score
 from tirl.train import EVAL_SEED
 from tirl.transforms import Transform
 
@@ -103,7 +104,7 @@ class RunEvaluation:
 
 @dataclass
 class MethodSummary:
-    """Across the runs of one method: column -> (mean, std) of per-run means; per-run values kept."""
+    """Across the runs of one method: column -> (mean, std) of per-run means (no std for one run); per-run kept."""
 
     method: str
     env_id: str
@@ -114,7 +115,7 @@ class MethodSummary:
 
     @property
     def scores(self) -> dict[str, tuple[float, float]]:
-        return {k: (float(np.mean(v)), float(np.std(v))) for k, v in self.per_run.items()}
+        return {k: seed_score(v) for k, v in self.per_run.items()}
 
 
 def episode_seeds(episodes: int, seed: int = EVAL_SEED) -> list[int]:
@@ -418,7 +419,9 @@ def method_labels(groups: list[list[RunEvaluation]]) -> list[str]:
 
 
 def summary_json(summary: MethodSummary) -> dict[str, Any]:
-    """A summary as plain JSON: method, env, threat, eps, runs, column -> mean/std/per-run."""
+    """A summary as plain JSON: method, env, threat, eps, runs, column -> mean/std/per-run (std null for one run,
+    since strict JSON has no NaN)."""
     return {"method": summary.method, "env_id": summary.env_id, "threat": summary.threat, "eps": summary.eps,
-            "runs": summary.runs, "scores": {k: {"mean": m, "std": s, "per_run": summary.per_run[k]}
-                                             for k, (m, s) in summary.scores.items()}}
+            "runs": summary.runs,
+            "scores": {k: {"mean": m, "std": None if math.isnan(s) else s, "per_run": summary.per_run[k]}
+                       for k, (m, s) in summary.scores.items()}}

@@ -14,7 +14,6 @@ hyperparameter (the paper's bW and K ablation figures), and training curves from
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
@@ -27,7 +26,8 @@ from tirl.experiments.store import Store, canonical
 from tirl.paper import PAPER, protocol
 from tirl.plots import pyplot, save_figure
 from tirl.run import TrainConfig, method_name
-from tirl.table import LABELS, ORDER, Score, bold_cells, digits_for, format_score, markdown_table, row_rank
+from tirl.table import (LABELS, ORDER, Score, bold_cells, digits_for, format_score, markdown_table, row_rank,
+                        seed_score)
 
 NATURAL = "natural"
 BOOKKEEPING = ("seed", "eval_every", "eval_episodes", "checkpoint_every")  # do not define a method
@@ -205,9 +205,8 @@ def columns_of(rows: Rows) -> list[str]:
 
 
 def mean_std(rows: Rows) -> dict[str, dict[str, Score]]:
-    """Mean and std over seeds per cell; the std is NaN (not shown) for a single seed, where it is undefined."""
-    return {m: {c: (float(np.mean(v)), float(np.std(v)) if len(v) > 1 else math.nan) for c, v in cells.items()}
-            for m, cells in rows.items()}
+    """Mean and std over seeds per cell (`seed_score`: no std for a single seed)."""
+    return {m: {c: seed_score(v) for c, v in cells.items()} for m, cells in rows.items()}
 
 
 def bootstrap_ci(values: list[float]) -> Score | None:

@@ -50,6 +50,13 @@ def near_best(values: Sequence[float], within: float = BOLD_WITHIN) -> list[bool
     return [v >= best - within * abs(best) for v in values]
 
 
+def seed_score(values: Sequence[float]) -> Score:
+    """Mean and population std (ddof 0, as the paper) over seeds; the std is NaN for one seed, where it is undefined."""
+    mean = math.fsum(values) / len(values)
+    std = math.sqrt(math.fsum((v - mean) ** 2 for v in values) / len(values)) if len(values) > 1 else math.nan
+    return mean, std
+
+
 def format_score(score: Score, digits: int) -> str:
     """mean ± std, or the mean alone where the std is undefined (NaN: one seed, or a quoted mean)."""
     mean, std = score
