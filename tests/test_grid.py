@@ -204,6 +204,7 @@ def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_p
     ("results-hopper", "results-hopper-ablation", 2),          # SAC, bW 0.15 at seed 1
     ("results-reacher", "results-reacher-pgd50", 9),           # SAC, BDR, VQ x 3 seeds
     ("results-hopper", "results-hopper-pgd50", 6),             # SAC, BDR, VQ x 2 seeds
+    ("results-hopper", "results-hopper-full-budget", 6),
 ])
 def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
     main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}
