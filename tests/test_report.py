@@ -67,7 +67,7 @@ def test_report_matches_golden(tmp_path, capsys, fmt, name):
 def test_report_content_follows_the_paper_rules(tmp_path):
     text = render(load_results(Store(fixed_database(tmp_path)), ["Hopper-v5"]), "md")
     assert "Reacher" not in text
-    table = text.split("### Hopper-v5, gray-box, eps = 0.075, 2 episodes\n\n")[1].split("\n\n")[0].splitlines()
+    table = text.split("### Hopper-v5, gray-box, eps = 0.075, 2 episodes; budget=1.0\n\n")[1].split("\n\n")[0].splitlines()
     assert table[0] == "| Method | Natural | Random | Action Diff | Min Q | Average | Worst |"
     cells = [[c.strip() for c in line.strip("|").split("|")] for line in table[2:]]
     rows = [row[0] for row in cells]
@@ -114,12 +114,13 @@ def test_paper_table_is_quoted_under_ours_for_the_same_setting(tmp_path):
                                  "options": options, "returns": [mean, mean], "lengths": [1000, 1000], "mean": mean,
                                  "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
     text = render(load_results(store), "md", paper=True)
-    ours, theirs = text.split("eps = 0.3, 2 episodes\n")[1].split("The paper, Table 2 (gray-box)")[:2]
+    ours, theirs = text.split("eps = 0.3, 2 episodes; budget=1.0\n")[1].split("The paper, Table 2 (gray-box)")[:2]
     assert "| SAC (1 seed) | **1000** | **400** | **700** | **400** |" in ours  # no std over one seed
+    assert theirs.split("\n\n")[0].endswith("its numbers, not ours; its Average and Worst over all its attacks):")
     quoted = theirs.split("\n\n")[1].splitlines()
     assert quoted[0] == "| Method | Natural | Min Q | Average | Worst |"
     assert quoted[2] == "| SAC | **1000 ± 0** | 736 ± 317 | 594 | 89 |"  # Average and Worst over all six columns
-    assert "attack_options={'steps': 50}" in text  # that table is there, unquoted
+    assert "attack_options={'steps': 50}, budget=1.0" in text  # that table is there, unquoted
     assert len(quoted) == 2 + 5 and "Table 3" not in text and text.count("The paper") == 1  # not at eps 0.2
     assert "The paper" not in render(load_results(store), "md")
     assert "bootstrap CI" not in text  # one seed per row: no CI table to show

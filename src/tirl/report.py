@@ -38,7 +38,7 @@ TRAIN_COST = "train_h"
 COST_LABELS = {TRAIN_COST: "Train (h / 1e6 steps)"}
 ADAPTIVE_NOTE = ("Adaptive attacks (gradient-free searches through the agent's own T; Worst: the lowest return "
                  "under the paper's five attacks above):")
-DEFAULT_OPTIONS = {"seed": 12_345, "max_steps": None, "budget": 1.0, "attack_options": {}}  # not in headings
+DEFAULT_OPTIONS = {"seed": 12_345, "max_steps": None, "attack_options": {}}  # not in headings; budget always is
 Rows = dict[str, dict[str, list[float]]]  # method -> column -> one value per run
 
 
@@ -315,8 +315,9 @@ def render(results: Results, fmt_name: str = "md", paper: bool = False) -> str:
         parts.append(heading(setting.heading, 3, fmt_name))
         parts.append(table(scores, columns, fmt_name, digits))
         quotable = paper and not json.loads(setting.options)["attack_options"]  # the paper's PGD settings only
+        scope = "" if set(PAPER_ATTACKS) <= set(columns) else "; its Average and Worst over all its attacks"
         for quoted in PAPER.get((setting.env, setting.threat, setting.eps), []) if quotable else []:
-            parts.append(f"The paper, {quoted.name} ({protocol(setting.env)}; its numbers, not ours):")
+            parts.append(f"The paper, {quoted.name} ({protocol(setting.env)}; its numbers, not ours{scope}):")
             parts.append(table(quoted.rows, [c for c in columns if c in ORDER], fmt_name, digits))
         if any(len(cells[NATURAL]) > 1 for cells in rows.values()):  # a CI needs two seeds or more
             parts.append("95% bootstrap CI of the mean over seeds:" if fmt_name == "md"
