@@ -1,6 +1,7 @@
 # RESULTS.md: the 50-step PGD Min Q of grids/results-ip-pgd50.yaml on Hopper: 50 PGD steps of 2.5 eps / 50,
-# 2 random restarts, each state keeping its most harmful iterate, on the SAC, BDR and VQ runs of
-# grids/results-hopper.yaml (white-box, eps 0.075; same configs, nothing retrains).
+# 2 random restarts, each state keeping its most harmful iterate, on the SAC (with and without its AED and VAED
+# denoisers), BDR and VQ runs
+# of grids/results-hopper.yaml (white-box, eps 0.075; same configs, nothing retrains).
 # `tirl grid run grids/results-hopper-pgd50.yaml --workers 2 --db results/tirl.db --root runs/grid`
 name: results-hopper
 envs: [Hopper-v5]
@@ -9,6 +10,7 @@ defenses:
   bdr: {}
   vq: {codebook_size: 25000}
 seeds: [1, 2]
+denoisers: [aed, vaed]
 train: {steps: 50000}
 evaluate:
   attacks: [min-q]
