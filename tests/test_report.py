@@ -126,6 +126,20 @@ def test_paper_table_is_quoted_under_ours_for_the_same_setting(tmp_path):
     assert "bootstrap CI" not in text  # one seed per row: no CI table to show
 
 
+def test_cost_table_leaves_out_evaluations_with_stronger_attack_settings(tmp_path):
+    store = Store(fixed_database(tmp_path))
+    before = render(load_results(store), "md").split("## Computational cost")[1]
+    run = next(r["hash"] for r in store.runs() if r["env"] == "Hopper-v5")
+    stronger = canonical({**json.loads(OPTIONS), "attack_options": {"steps": 50}})
+    for attack, threat, eps in (("natural", "none", 0.0), ("min-q", "gray", 0.075)):
+        store.upsert_evaluation({"run": run, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
+                                 "options": stronger, "returns": [0.0, 0.0], "lengths": [10, 10], "mean": 0.0,
+                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1e6, "prepare_s": 0.0})
+    text = render(load_results(store), "md")
+    assert "attack_options={'steps': 50}" in text  # its return table is there
+    assert text.split("## Computational cost")[1] == before  # its cost is not averaged into Min Q's
+
+
 def test_a_run_missing_an_attack_stays_out_of_that_table(tmp_path):
     store = Store(fixed_database(tmp_path))
     vq = next(r["hash"] for r in store.runs() if r["defense"] == "vq" and r["seed"] == 0)

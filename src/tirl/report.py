@@ -234,12 +234,13 @@ def format_ci(score: Score, digits: int) -> str:
 
 
 def cost_rows(results: Results) -> dict[str, Rows]:
-    """Per env: method -> training hours per 1e6 steps, and per attack evaluation seconds per 50 episodes."""
+    """Per env: method -> training hours per 1e6 steps, and per attack evaluation seconds per 50 episodes (at the
+    attack's own settings: a stronger PGD, say 50 steps, is another cost, left out rather than averaged in)."""
     per_run: dict[str, dict[str, dict[str, list[float]]]] = {}
     for h, r in sorted(results.runs.items()):
         if r["steps_per_s"]:
             per_run.setdefault(r["env"], {}).setdefault(h, {})[TRAIN_COST] = [1e6 / r["steps_per_s"] / 3600]
-    for e in results.evaluations:
+    for e in (e for e in results.evaluations if not json.loads(e["options"]).get("attack_options")):
         env = results.runs[e["run"]]["env"]
         per_run.setdefault(env, {}).setdefault(e["run"], {}).setdefault(e["attack"], []).append(
             e["wall_s"] / e["episodes"] * 50)
