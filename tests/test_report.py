@@ -97,6 +97,21 @@ def test_missing_database_or_environment_is_a_usage_error(tmp_path, capsys):
     assert "no finished runs of Ant-v5" in err and "present: Hopper-v5, Reacher-v5" in err
 
 
+def test_seed_filter_averages_only_those_seeds(tmp_path, capsys):
+    db = fixed_database(tmp_path)
+    text = render(load_results(Store(db), ["Hopper-v5"], [1, 2]), "md")
+    table = text.split("### Hopper-v5, gray-box, eps = 0.075, 2 episodes; budget=1.0\n\n")[1].split("\n\n")[0]
+    assert "| SAC (2 seeds) | 3045 ± 15 |" in table  # natural of seeds 1 and 2: 3030, 3060
+    assert "SAC-TIRL-VQ (1 seed)" in table  # VQ has seeds 0 and 1 only
+    assert main(["report", "--db", str(db), "--env", "Reacher-v5", "--seed", "2", "--seed", "3"]) == 2
+    assert "no finished runs with seed 3" in capsys.readouterr().err
+
+
+def test_an_unknown_seed_is_a_usage_error_naming_the_present_ones(tmp_path, capsys):
+    assert main(["report", "--db", str(fixed_database(tmp_path)), "--env", "Hopper-v5", "--seed", "7"]) == 2
+    err = capsys.readouterr().err
+    assert "no finished runs with seed 7" in err and "of Hopper-v5; present: 0, 1, 2" in err
+
 def test_paper_table_is_quoted_under_ours_for_the_same_setting(tmp_path):
     store = Store(tmp_path / "ip.db")
     config = TrainConfig(env_id="InvertedPendulum-v5", steps=1000).resolved()

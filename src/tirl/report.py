@@ -68,20 +68,29 @@ class Results:
     certificates: list[dict[str, Any]] = field(default_factory=list)
 
 
-def load_results(store: Store, envs: Iterable[str] | None = None) -> Results:
-    """Done runs (optionally of some environments only) and their evaluations."""
+def load_results(store: Store, envs: Iterable[str] | None = None, seeds: Iterable[int] | None = None) -> Results:
+    """Done runs (optionally of some environments and seeds only) and their evaluations; seeds lets a
+    table average the same seeds as another (a seed-matched comparison)."""
     done = [r for r in store.runs() if r["status"] == "done"]
-    present = sorted({r["env"] for r in done})
-    for env in envs or ():
-        if env not in present:
-            raise UsageError(f"no finished runs of {env} in {store.path}; present: {', '.join(present) or 'none'}")
+    require_present("of ", envs, {r["env"] for r in done}, str(store.path))
+    done = [r for r in done if not envs or r["env"] in envs]
+    require_present("with seed ", seeds, {r["seed"] for r in done},
+                    f"{store.path}{' of ' + ', '.join(envs) if envs else ''}")
     runs = {r["hash"]: {**r, "config": json.loads(r["config"]), "test_defense": None}
-            for r in done if not envs or r["env"] in envs}
+            for r in done if not seeds or r["seed"] in seeds}
     evaluations = [denoised(e, runs) for e in store.evaluations() if e["run"] in runs]
     for h, (label, order) in method_labels(runs).items():
         runs[h]["method"], runs[h]["order"] = label, order
     certificates = [c for c in store.certificates() if c["status"] == "done" and c["run"] in runs]
     return Results(runs, evaluations, certificates)
+
+
+def require_present(what: str, wanted: Iterable | None, present: set, where: str) -> None:
+    """UsageError naming the first wanted value (env, seed) with no finished run, and the values that have one."""
+    for value in wanted or ():
+        if value not in present:
+            listed = ", ".join(map(str, sorted(present))) or "none"
+            raise UsageError(f"no finished runs {what}{value} in {where}; present: {listed}")
 
 
 def denoised(evaluation: dict[str, Any], runs: dict[str, dict[str, Any]]) -> dict[str, Any]:

@@ -13,6 +13,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="paper-style tables, cost table and plots from the results database")
     p.add_argument("--db", type=Path, default=Path("tirl.db"), help="results database (default: ./tirl.db)")
     p.add_argument("--env", action="append", help="only this environment (repeatable; default: all)")
+    p.add_argument("--seed", type=int, action="append",
+                   help="only runs of this seed (repeatable; default: all), for seed-matched comparisons")
     p.add_argument("--format", default="md", help="md or latex")
     p.add_argument("--paper", action="store_true", help="quote the paper's table under each of ours where it has one")
     p.add_argument("--out", type=Path, help="also write report.md / report.tex and PNG plots into this directory")
@@ -26,7 +28,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     if args.format not in FORMATS:
         raise UsageError(f"unknown --format {args.format!r}; valid: {', '.join(FORMATS)}")
-    results = load_results(open_existing(args.db), args.env)
+    results = load_results(open_existing(args.db), args.env, args.seed)
     text = render(results, args.format, args.paper)
     if args.out is not None:
         for path in write_report(results, text, args.format, args.out):
