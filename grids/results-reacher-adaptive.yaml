@@ -10,7 +10,7 @@ defenses:
   none: [{}, {sa_reg: 0.5}]
   bdr: {}
   vq: {codebook_size: 10000}
-seeds: [1, 2, 3]
+seeds: [1, 2, 3, 4, 5]
 train: {steps: 20000}
 denoisers: [aed, vaed]
 evaluate:

@@ -9,7 +9,7 @@ defenses:
   none: {}
   bdr: {}
   vq: {codebook_size: 10000}
-seeds: [1, 2, 3]
+seeds: [1, 2, 3, 4, 5]
 denoisers: [aed, vaed]
 train: {steps: 20000}
 evaluate:

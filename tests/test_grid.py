@@ -202,7 +202,7 @@ def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_p
     ("results-reacher", "results-reacher-ablation", 3),        # SAC, bW 0.4, K 1e4 at seed 1
     ("results-hopper", "results-hopper-adaptive", "all"),
     ("results-hopper", "results-hopper-ablation", 2),          # SAC, bW 0.15 at seed 1
-    ("results-reacher", "results-reacher-pgd50", 9),           # SAC, BDR, VQ x 3 seeds
+    ("results-reacher", "results-reacher-pgd50", 15),          # SAC, BDR, VQ x 5 seeds
     ("results-hopper", "results-hopper-pgd50", 6),             # SAC, BDR, VQ x 2 seeds
     ("results-hopper", "results-hopper-full-budget", 6),
     ("results-reacher", "results-reacher-full-budget", 6),    # SAC, BDR, VQ x seeds 1-2
