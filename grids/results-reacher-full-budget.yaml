@@ -8,7 +8,7 @@ defenses:
   none: {}
   bdr: {}
   vq: {codebook_size: 10000}
-seeds: [1, 2]                                    # of the main grid's 5
+seeds: [1, 2, 4, 5]                              # of the main grid's 5: seed 3's checkpoint was not kept
 train: {steps: 20000}
 evaluate:
   attacks: [robust-sarsa, pa-ad]

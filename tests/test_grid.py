@@ -205,7 +205,8 @@ def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_p
     ("results-reacher", "results-reacher-pgd50", 15),          # SAC, BDR, VQ x 5 seeds
     ("results-hopper", "results-hopper-pgd50", 6),             # SAC, BDR, VQ x 2 seeds
     ("results-hopper", "results-hopper-full-budget", 6),
-    ("results-reacher", "results-reacher-full-budget", 6),    # SAC, BDR, VQ x seeds 1-2
+    ("results-reacher", "results-reacher-full-budget", 12),   # SAC, BDR, VQ x seeds 1, 2, 4, 5
+    ("results-reacher", "results-reacher-full-budget-s45", 8),  # SAC, SA, BDR, VQ x seeds 4-5
     ("results-ip", "results-ip-full-budget", 6),
 ])
 def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
