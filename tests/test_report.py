@@ -14,7 +14,7 @@ import pytest
 from tirl.cli import main
 from tirl.experiments.grid import digest
 from tirl.experiments.store import Store, canonical
-from tirl.report import load_results, render
+from tirl.report import curve_label, load_results, render, training_curves
 from tirl.run import TrainConfig
 
 GOLDEN = Path(__file__).parent / "golden"
@@ -87,6 +87,15 @@ def test_report_writes_plots(tmp_path):
                      "training-Reacher-v5.png"]
     assert all((tmp_path / "out" / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for n in names if n.endswith(".png"))
 
+
+def test_training_curves_name_the_seeds_whose_run_directory_is_at_hand(tmp_path):
+    results = load_results(Store(fixed_database(tmp_path)), ["Hopper-v5"])
+    sac = sorted((r for r in results.runs.values() if r["method"] == "SAC"), key=lambda r: r["seed"])
+    (Path(sac[0]["run_dir"]) / "evals.jsonl").unlink()  # as on a machine without that run's directory
+    points = training_curves(results)["Hopper-v5"]["SAC"]
+    assert {step: sorted(v) for step, v in points.items()} == {500: [1501.0, 1502.0], 1000: [3001.0, 3002.0]}
+    assert curve_label("SAC", points) == "SAC (2 seeds)"  # the tables average 3
+    assert curve_label("SAC-TIRL-VQ", training_curves(results)["Hopper-v5"]["SAC-TIRL-VQ"]) == "SAC-TIRL-VQ (2 seeds)"
 
 def test_missing_database_or_environment_is_a_usage_error(tmp_path, capsys):
     assert main(["report", "--db", str(tmp_path / "none.db")]) == 2

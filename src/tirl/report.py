@@ -442,13 +442,19 @@ def training_curves(results: Results) -> dict[str, dict[str, dict[int, list[floa
     return curves
 
 
+def curve_label(method: str, points: dict[int, list[float]]) -> str:
+    """A training curve's legend entry with the seeds it averages: only runs whose directory (evals.jsonl) is
+    at hand are drawn, which may be fewer than the tables' seeds."""
+    return with_seeds(method, max(map(len, points.values())))
+
+
 def training_plots(results: Results, out: Path) -> list[Path]:
     """Mean (+- std over seeds) deterministic evaluation return vs training steps, per env."""
     plt, paths = pyplot(), []
     for env, methods in sorted(training_curves(results).items()):
         fig, ax = plt.subplots(figsize=(5, 3.2))
         for method in sorted(methods, key=lambda m: method_order(m, results)):
-            plot_band(ax, methods[method], method)
+            plot_band(ax, methods[method], curve_label(method, methods[method]))
         ax.set(xlabel="environment steps", ylabel="eval return", title=f"{env}: training curves")
         ax.legend(fontsize=7)
         paths.append(save_figure(fig, out / f"training-{env}.png"))
