@@ -97,6 +97,7 @@ def test_training_curves_name_the_seeds_whose_run_directory_is_at_hand(tmp_path)
     assert curve_label("SAC", points) == "SAC (2 seeds)"  # the tables average 3
     assert curve_label("SAC-TIRL-VQ", training_curves(results)["Hopper-v5"]["SAC-TIRL-VQ"]) == "SAC-TIRL-VQ (2 seeds)"
 
+
 def test_missing_database_or_environment_is_a_usage_error(tmp_path, capsys):
     assert main(["report", "--db", str(tmp_path / "none.db")]) == 2
     assert "no results database" in capsys.readouterr().err
@@ -120,6 +121,7 @@ def test_an_unknown_seed_is_a_usage_error_naming_the_present_ones(tmp_path, caps
     assert main(["report", "--db", str(fixed_database(tmp_path)), "--env", "Hopper-v5", "--seed", "7"]) == 2
     err = capsys.readouterr().err
     assert "no finished runs with seed 7" in err and "of Hopper-v5; present: 0, 1, 2" in err
+
 
 def test_paper_table_is_quoted_under_ours_for_the_same_setting(tmp_path):
     store = Store(tmp_path / "ip.db")
