@@ -208,6 +208,8 @@ def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_p
     ("results-reacher", "results-reacher-full-budget", 12),   # SAC, BDR, VQ x seeds 1, 2, 4, 5
     ("results-reacher", "results-reacher-full-budget-s45", 8),  # SAC, SA, BDR, VQ x seeds 4-5
     ("results-ip", "results-ip-full-budget", 6),
+    ("results-reacher-paper-budget", "results-reacher-paper-budget-adaptive", "all"),
+    ("results-reacher-paper-budget", "results-reacher-paper-budget-pgd50", "all"),
 ])
 def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
     main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}

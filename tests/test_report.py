@@ -227,3 +227,25 @@ def test_a_sweep_with_fewer_attacks_still_draws_every_eps(tmp_path):
     assert sorted(series["min-q"]["SAC"]) == [0.0, 0.075, 0.15]
     assert [len(series["min-q"]["SAC"][e]) for e in (0.0, 0.075, 0.15)] == [2, 2, 2]  # the same seeds at every eps
     assert len(series["action-diff"]["SAC"][0.15]) == 3 and "robust-sarsa" not in series  # RS at one eps only
+
+
+def test_an_ablation_keeps_its_sac_reference_beside_runs_of_another_budget(tmp_path):
+    from tirl.report import ablation_methods, ablation_series
+
+    db = fixed_database(tmp_path)
+    store = Store(db)
+    config = TrainConfig(env_id="Hopper-v5", seed=0, steps=2000).resolved()  # a longer SAC run: one eps only
+    h = digest(config.to_json())
+    store.register_run({"hash": h, "env": "Hopper-v5", "defense": "none", "params": "{}", "seed": 0,
+                        "config": canonical(config.to_json()), "run_dir": str(tmp_path / "runs" / h)})
+    store.claim("runs", h, "fixture:1")
+    store.finish("runs", h, "fixture:1", steps=2000, wall_s=20.0, steps_per_s=50.0)
+    for attack, threat, eps in (("natural", "none", 0.0), ("min-q", "gray", 0.075)):
+        store.upsert_evaluation({"run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
+                                 "options": OPTIONS, "returns": [3500.0] * 2, "lengths": [1000, 1000], "mean": 3500.0,
+                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
+    results = load_results(store, ["Hopper-v5"])
+    methods = sorted(ablation_series(results)[("Hopper-v5", "gray")]["min-q"])
+    assert "SAC (steps=2000)" not in methods  # not swept over eps
+    assert ablation_methods(methods, "bin_width", results) == [
+        "SAC (steps=1000)", "SAC-TIRL-BDR (bin_width=0.1)", "SAC-TIRL-BDR (bin_width=0.3)"]

@@ -11,7 +11,8 @@ the supremum of the certified eps per state (certified for every eps below it).
   rho_j = (||s - c_j||^2 - ||s - c_i||^2) / (2 ||c_j - c_i||_1) is below eps (the worst case of a
   linear function over a box is a corner), so the radius is min_j rho_j. Codewords equal to c_i
   give the same T and are skipped. All K codewords are searched in chunks; since
-  rho_j >= (||s - c_j|| - ||s - c_i||) / (2 sqrt(D)), codewords far from s are pruned exactly.
+  rho_j >= (||s - c_j|| - ||s - c_i||) / (2 sqrt(D)), codewords far from s are pruned exactly;
+  the nearest few codewords are tried first, and a state one of them flips within eps needs no search.
 - Identity and the denoisers have no certificate (`certifiable` is False).
 """
 
@@ -26,7 +27,8 @@ from tirl.transforms import BDR, VQ, Transform
 
 CHUNK_ELEMS = 1 << 22  # the largest B x chunk x D block held at once
 PRUNE_SLACK = 1e-5  # relative slack on the pruned distances: float error there only costs time
-PROBE = 8  # nearest codewords whose flip radii bound the VQ radius before the full search
+PROBE = 64  # nearest codewords whose flip radii bound the VQ radius before the full search (a k-means
+# codebook repeats codewords, which never flip: too few probes can all be copies of the own one)
 
 
 def certifiable(transform: Transform) -> bool:
@@ -39,7 +41,7 @@ def certified(transform: Transform, s: torch.Tensor, eps: float, chunk_elems: in
     if isinstance(transform, BDR):
         return bdr_certified(transform, s, eps)
     if isinstance(transform, VQ):
-        return vq_flip_radii(transform, s, 1, eps, chunk_elems)[0][:, 0] > eps
+        return vq_certified(transform, s, eps, chunk_elems)
     raise not_certifiable(transform)
 
 
@@ -76,9 +78,24 @@ def bdr_radius(bdr: BDR, s: torch.Tensor) -> torch.Tensor:
 def vq_radius(vq: VQ, s: torch.Tensor, chunk_elems: int = CHUNK_ELEMS) -> torch.Tensor:
     """min_j rho_j over all codewords: the nearest few bound it, then one pruned pass makes it exact."""
     s = s.detach()
+    return vq_flip_radii(vq, s, 1, probe_radius(vq, s, chunk_elems), chunk_elems)[0][:, 0]
+
+
+def vq_certified(vq: VQ, s: torch.Tensor, eps: float, chunk_elems: int = CHUNK_ELEMS) -> torch.Tensor:
+    """min_j rho_j > eps: a flip radius <= eps among the nearest few codewords already refutes a row (most
+    rows, once eps is large against the codewords' spacing), so only the others take the pruned pass."""
+    s = s.detach()
+    open_rows = probe_radius(vq, s, chunk_elems) > eps
+    verdict = torch.zeros(s.shape[0], dtype=torch.bool)
+    if open_rows.any():
+        verdict[open_rows] = vq_flip_radii(vq, s[open_rows], 1, eps, chunk_elems)[0][:, 0] > eps
+    return verdict
+
+
+def probe_radius(vq: VQ, s: torch.Tensor, chunk_elems: int = CHUNK_ELEMS) -> torch.Tensor:
+    """(B,) min rho_j over the PROBE nearest rival codewords: an upper bound on each row's radius."""
     probe = nearest_codewords(vq.codebook.detach(), s, min(PROBE + 1, vq.K), chunk_elems)
-    bound = flip_radii(vq.codebook.detach(), s, vq.nearest(s), probe).min(dim=1).values
-    return vq_flip_radii(vq, s, 1, bound, chunk_elems)[0][:, 0]
+    return flip_radii(vq.codebook.detach(), s, vq.nearest(s), probe).min(dim=1).values
 
 
 def vq_flip_radii(vq: VQ, s: torch.Tensor, k: int, bound: float | torch.Tensor,

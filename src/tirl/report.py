@@ -403,6 +403,12 @@ def ablation_series(results: Results) -> Series:
     return series
 
 
+def ablation_methods(methods: list[str], family: str, results: Results) -> list[str]:
+    """The lines of one ablation figure: the methods swept over family (bW or K) and plain SAC, their reference
+    (by its base label: "SAC (steps=20000)" where runs of another budget share the environment)."""
+    return [m for m in methods if f"{family}=" in m or method_order(m, results)[1] == "SAC"]
+
+
 def ablation_plots(results: Results, out: Path) -> list[Path]:
     """Return vs eps per attack, one line per bW (or K) value and SAC, per env and threat model."""
     series = ablation_series(results)
@@ -410,7 +416,7 @@ def ablation_plots(results: Results, out: Path) -> list[Path]:
     for (env, threat), attacks in sorted(series.items()):
         methods = sorted({m for lines in attacks.values() for m in lines}, key=lambda m: method_order(m, results))
         for family in SWEPT.values():
-            shown = [m for m in methods if f"{family}=" in m or m == "SAC"]
+            shown = ablation_methods(methods, family, results)
             eps_count = max(len(set(attacks[a].get(m, {})) - {0.0}) for a in attacks for m in shown) if shown else 0
             if not any(f"{family}=" in m for m in shown) or eps_count < 2:
                 continue
