@@ -93,7 +93,8 @@ def vq_certified(vq: VQ, s: torch.Tensor, eps: float, chunk_elems: int = CHUNK_E
 
 
 def probe_radius(vq: VQ, s: torch.Tensor, chunk_elems: int = CHUNK_ELEMS) -> torch.Tensor:
-    """(B,) min rho_j over the PROBE nearest rival codewords: an upper bound on each row's radius."""
+    """(B,) min rho_j over the PROBE + 1 nearest codewords (the row's own among them, never a flip): an
+    upper bound on each row's radius."""
     probe = nearest_codewords(vq.codebook.detach(), s, min(PROBE + 1, vq.K), chunk_elems)
     return flip_radii(vq.codebook.detach(), s, vq.nearest(s), probe).min(dim=1).values
 
