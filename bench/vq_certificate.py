@@ -1,13 +1,14 @@
-"""The exact VQ certificate on an evaluation batch: probing the nearest codewords first vs the full pruned search.
+"""The exact VQ certificate on an evaluation batch: the early-exit search vs the full pruned pass.
 
 An attacked evaluation of a VQ agent tallies, at every step, which of its lockstep episodes' states are
 certified at the attack's eps (`tirl.certify.certified`). A k-means VQ (K codewords initialised from 5,000
 random-policy Hopper-v5 states, as in training, so most start as repeats, then --learn mini-batch k-means
 steps) is asked about batches of 50 held-out states; printed side by side in one run per eps: ms per batch
-of the full pruned pass over all K codewords, ms of `certified` (the PROBE nearest codewords refute most
-states at a large eps, the rest take the pass), whether the verdicts agree, and the certified fraction.
+of the full pruned pass over all K codewords, ms of `certified` (a state leaves its search over K, in
+doubling chunks, at the first codeword that flips it within eps), whether the verdicts agree, and the
+certified fraction.
 
-    python bench/vq_certificate.py --codebook-sizes 200000 --eps 0.025 0.075 0.3 1.0
+    python bench/vq_certificate.py --codebook-sizes 200000 --eps 0 0.025 0.075 0.3 1.0
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from tirl.transforms import VQ
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--codebook-sizes", type=int, nargs="+", default=[200_000])
-    parser.add_argument("--eps", type=float, nargs="+", default=[0.025, 0.075, 0.3, 1.0])
+    parser.add_argument("--eps", type=float, nargs="+", default=[0.0, 0.025, 0.075, 0.3, 1.0])
     parser.add_argument("--states", type=int, default=30_000, help="random-policy Hopper states to collect")
     parser.add_argument("--learn", type=int, default=400, help="k-means steps (batch 256) before timing")
     parser.add_argument("--batch", type=int, default=50, help="states per call (an evaluation's episodes)")

@@ -157,8 +157,8 @@ def test_identity_and_denoisers_have_no_certificate(transform) -> None:
 
 
 @pytest.mark.parametrize("eps", [0.0, 0.01, 0.05, 0.2, 1.0, 5.0])
-def test_vq_certificate_probing_first_agrees_with_the_full_search(eps: float) -> None:
-    """The nearest-codeword probe only skips rows it refutes: verdicts equal the full pruned pass's."""
+def test_vq_certificate_early_exit_agrees_with_the_full_search(eps: float) -> None:
+    """A row leaves the doubling-chunk search only once refuted: verdicts equal the full pruned pass's."""
     vq, s = codebook_vq(3000, 6, seed=5), random_states(64, 6, seed=6, scale=1.0)
     full = vq_flip_radii(vq, s, 1, eps)[0][:, 0] > eps
     assert torch.equal(certified(vq, s, eps), full)

@@ -210,6 +210,8 @@ def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_p
     ("results-ip", "results-ip-full-budget", 6),
     ("results-reacher-paper-budget", "results-reacher-paper-budget-adaptive", "all"),
     ("results-reacher-paper-budget", "results-reacher-paper-budget-pgd50", "all"),
+    ("results-ip-paper-budget", "results-ip-paper-budget-adaptive", "all"),
+    ("results-ip-paper-budget", "results-ip-paper-budget-pgd50", "all"),
 ])
 def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
     main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}

@@ -12,7 +12,8 @@ the supremum of the certified eps per state (certified for every eps below it).
   linear function over a box is a corner), so the radius is min_j rho_j. Codewords equal to c_i
   give the same T and are skipped. All K codewords are searched in chunks; since
   rho_j >= (||s - c_j|| - ||s - c_i||) / (2 sqrt(D)), codewords far from s are pruned exactly;
-  the nearest few codewords are tried first, and a state one of them flips within eps needs no search.
+  a verdict drops a state from the search at its first codeword that flips within eps, and the exact
+  radius first bounds itself by the nearest few codewords' rho_j.
 - Identity and the denoisers have no certificate (`certifiable` is False).
 """
 
@@ -27,6 +28,7 @@ from tirl.transforms import BDR, VQ, Transform
 
 CHUNK_ELEMS = 1 << 22  # the largest B x chunk x D block held at once
 PRUNE_SLACK = 1e-5  # relative slack on the pruned distances: float error there only costs time
+FIRST_CHUNK = 64  # codewords in the verdict's first chunk; each next chunk doubles (capped by CHUNK_ELEMS)
 PROBE = 64  # nearest codewords whose flip radii bound the VQ radius before the full search (a k-means
 # codebook repeats codewords, which never flip: too few probes can all be copies of the own one)
 
@@ -82,13 +84,23 @@ def vq_radius(vq: VQ, s: torch.Tensor, chunk_elems: int = CHUNK_ELEMS) -> torch.
 
 
 def vq_certified(vq: VQ, s: torch.Tensor, eps: float, chunk_elems: int = CHUNK_ELEMS) -> torch.Tensor:
-    """min_j rho_j > eps: a flip radius <= eps among the nearest few codewords already refutes a row (most
-    rows, once eps is large against the codewords' spacing), so only the others take the pruned pass."""
+    """min_j rho_j > eps, searched over K in doubling chunks: a row leaves the search at its first codeword
+    with rho_j <= eps, so a refuted row costs a few chunks and only certified rows see all K."""
     s = s.detach()
-    open_rows = probe_radius(vq, s, chunk_elems) > eps
-    verdict = torch.zeros(s.shape[0], dtype=torch.bool)
-    if open_rows.any():
-        verdict[open_rows] = vq_flip_radii(vq, s[open_rows], 1, eps, chunk_elems)[0][:, 0] > eps
+    codebook = vq.codebook.detach()
+    c_i = codebook[vq.nearest(s)]
+    band = (s - c_i).norm(dim=1) + 2 * math.sqrt(s.shape[1]) * eps
+    norms, s_norms = (codebook * codebook).sum(1), (s * s).sum(1, keepdim=True)
+    verdict = torch.ones(s.shape[0], dtype=torch.bool)
+    open_rows, start, chunk = torch.arange(s.shape[0]), 0, FIRST_CHUNK
+    while start < vq.K and open_rows.numel():
+        end = start + max(1, min(chunk, chunk_elems // (open_rows.numel() * s.shape[1])))
+        chunk *= 2
+        radii = chunk_radii(s[open_rows], c_i[open_rows], band[open_rows], s_norms[open_rows],
+                            codebook[start:end], norms[start:end])
+        flipped = (radii <= eps).any(dim=1)
+        verdict[open_rows[flipped]] = False
+        open_rows, start = open_rows[~flipped], end
     return verdict
 
 
@@ -119,17 +131,23 @@ def vq_flip_radii(vq: VQ, s: torch.Tensor, k: int, bound: float | torch.Tensor,
     best_j = torch.full((batch, k), -1, dtype=torch.long)
     chunk = max(1, chunk_elems // max(batch * dim, 1))
     for start in range(0, vq.K, chunk):
-        block = codebook[start:start + chunk]
-        dist2 = torch.addmm(norms[start:start + chunk], s, block.T, alpha=-2.0) + s_norms
-        slack = PRUNE_SLACK * (s_norms + norms[start:start + chunk] + 1)  # float error of the expansion
-        rows, cols = torch.nonzero(dist2 <= (band * band)[:, None] + slack, as_tuple=True)
-        radii = torch.full(dist2.shape, math.inf, dtype=s.dtype)
-        radii[rows, cols] = pair_radii(s[rows], c_i[rows], block[cols])
-        index = torch.arange(start, start + block.shape[0]).expand(batch, -1)
+        radii = chunk_radii(s, c_i, band, s_norms, codebook[start:start + chunk], norms[start:start + chunk])
+        index = torch.arange(start, start + radii.shape[1]).expand(batch, -1)
         best, pick = torch.cat([best, radii], 1).topk(k, dim=1, largest=False)
         best_j = torch.cat([best_j, index], 1).gather(1, pick)
     best_j = torch.where(best <= bound[:, None], best_j, -1)
     return torch.where(best_j >= 0, best, math.inf), best_j
+
+
+def chunk_radii(s: torch.Tensor, c_i: torch.Tensor, band: torch.Tensor, s_norms: torch.Tensor,
+                block: torch.Tensor, block_norms: torch.Tensor) -> torch.Tensor:
+    """(B, chunk) flip radii of the codewords in block; inf where ||s - c_j|| exceeds the row's band (pruned)."""
+    dist2 = torch.addmm(block_norms, s, block.T, alpha=-2.0) + s_norms
+    slack = PRUNE_SLACK * (s_norms + block_norms + 1)  # float error of the expansion
+    rows, cols = torch.nonzero(dist2 <= (band * band)[:, None] + slack, as_tuple=True)
+    radii = torch.full(dist2.shape, math.inf, dtype=s.dtype)
+    radii[rows, cols] = pair_radii(s[rows], c_i[rows], block[cols])
+    return radii
 
 
 def pair_radii(s: torch.Tensor, c_i: torch.Tensor, c_j: torch.Tensor) -> torch.Tensor:
