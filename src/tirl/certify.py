@@ -88,9 +88,7 @@ def vq_certified(vq: VQ, s: torch.Tensor, eps: float, chunk_elems: int = CHUNK_E
     with rho_j <= eps, so a refuted row costs a few chunks and only certified rows see all K."""
     s = s.detach()
     codebook = vq.codebook.detach()
-    c_i = codebook[vq.nearest(s)]
-    band = (s - c_i).norm(dim=1) + 2 * math.sqrt(s.shape[1]) * eps
-    norms, s_norms = (codebook * codebook).sum(1), (s * s).sum(1, keepdim=True)
+    c_i, band, norms, s_norms = search_terms(vq, s, torch.as_tensor(eps, dtype=s.dtype).expand(s.shape[0]))
     verdict = torch.ones(s.shape[0], dtype=torch.bool)
     open_rows, start, chunk = torch.arange(s.shape[0]), 0, FIRST_CHUNK
     while start < vq.K and open_rows.numel():
@@ -121,12 +119,8 @@ def vq_flip_radii(vq: VQ, s: torch.Tensor, k: int, bound: float | torch.Tensor,
     s = s.detach()
     codebook = vq.codebook.detach()
     batch, dim = s.shape
-    i = vq.nearest(s)
-    c_i = codebook[i]
-    d_i = (s - c_i).norm(dim=1)
     bound = torch.as_tensor(bound, dtype=s.dtype).expand(batch)
-    band = d_i + 2 * math.sqrt(dim) * bound
-    norms, s_norms = (codebook * codebook).sum(1), (s * s).sum(1, keepdim=True)
+    c_i, band, norms, s_norms = search_terms(vq, s, bound)
     best = torch.full((batch, k), math.inf, dtype=s.dtype)
     best_j = torch.full((batch, k), -1, dtype=torch.long)
     chunk = max(1, chunk_elems // max(batch * dim, 1))
@@ -137,6 +131,15 @@ def vq_flip_radii(vq: VQ, s: torch.Tensor, k: int, bound: float | torch.Tensor,
         best_j = torch.cat([best_j, index], 1).gather(1, pick)
     best_j = torch.where(best <= bound[:, None], best_j, -1)
     return torch.where(best_j >= 0, best, math.inf), best_j
+
+
+def search_terms(vq: VQ, s: torch.Tensor, bound: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Each row's codeword c_i, the band ||s - c_i|| + 2 sqrt(D) bound outside which no codeword has a
+    flip radius <= bound, and the squared norms of the codewords and of the rows."""
+    codebook = vq.codebook.detach()
+    c_i = codebook[vq.nearest(s)]
+    band = (s - c_i).norm(dim=1) + 2 * math.sqrt(s.shape[1]) * bound
+    return c_i, band, (codebook * codebook).sum(1), (s * s).sum(1, keepdim=True)
 
 
 def chunk_radii(s: torch.Tensor, c_i: torch.Tensor, band: torch.Tensor, s_norms: torch.Tensor,
