@@ -193,6 +193,7 @@ def test_near_best_handles_negative_returns_like_the_papers_reacher_rows() -> No
     (["--episodes", "0"], "--episodes must be >= 1"),
     (["--threat", "black"], "unknown --threat 'black'"),
     (["--pgd-steps", "0"], "PGD steps must be >= 1"),
+    (["--defense", "bdr:0"], "bad test-time transform 'bdr:0'; valid: identity or bdr:<bin width>[:round|floor]"),
 ])
 def test_cli_bad_flags_exit_2_with_one_line(tmp_path: Path, capsys, args: list[str], message: str) -> None:
     run = untrained_run(tmp_path / "run")
@@ -216,6 +217,24 @@ def test_cli_bad_runs_exit_2_with_one_line(tmp_path: Path, capsys, make, message
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
     assert not (good / "evals").exists()  # every run is checked before any episode is played
+
+
+@pytest.mark.parametrize("defense, spec", [("bdr", "bdr:0.50"), ("none", "identity")])
+def test_a_test_time_spec_of_the_agents_own_t_reproduces_its_arms(tmp_path: Path, defense: str, spec: str) -> None:
+    run = untrained_run(tmp_path / "run", defense=defense)  # BDR(0.5, round)
+    own = evaluate([run], QUICK)[0]
+    named = evaluate([run], dataclasses.replace(QUICK, defense=spec))[0]
+    assert numbers(named) == numbers(own)
+    assert named.method.endswith(f"[test T: {spec}]") and named.group != own.group
+
+
+def test_cli_test_time_spec_files_its_arms_under_its_canonical_name(tmp_path: Path, capsys) -> None:
+    run = untrained_run(tmp_path / "run", defense="bdr")
+    assert main(["evaluate", str(run), "--attacks", "random", "--episodes", "2", "--max-steps", "10",
+                 "--defense", "bdr:0.10:floor"]) == 0
+    assert "| SAC-TIRL-BDR [test T: bdr:0.1:floor] |" in capsys.readouterr().out
+    arm = json.loads((run / "evals" / "bdr:0.1:floor" / "random-gray-eps0.3.json").read_text())
+    assert arm["defense"] == "bdr:0.1:floor" and arm["certified"] is not None  # BDR's certificate, at bW 0.1
 
 
 def test_cli_natural_only_prints_the_clean_table(tmp_path: Path, capsys) -> None:

@@ -157,6 +157,8 @@ def test_failed_job_blocks_its_evaluations_and_status_shows_the_error(tmp_path, 
     ("defenses: {none: {}\nenvs: [Hopper-v5]", ["not valid YAML"]),
     ("defenses: {none: {}}\nenvs: [Hopper-v5]\nseeds: [0]\ndenoisers: [ae]", ["'ae'", "aed, vaed"]),
     ("defenses: {none: {}}\nenvs: [Hopper-v5]\nseeds: [0]\ndenoisers: {aed: {epoch: 2}}", ["'epoch'", "epochs"]),
+    ("defenses: {none: {}}\nenvs: [Hopper-v5]\nseeds: [0]\ntest_transforms: [bdr:0]", ["'bdr:0'", "bdr:<bin width>"]),
+    ("defenses: {none: {}}\nenvs: [Hopper-v5]\nseeds: [0]\ntest_transforms: []", ["test_transforms must be"]),
 ])
 def test_malformed_grid_is_one_line_naming_the_key_exit_2(tmp_path, capsys, text, named):
     grid = tmp_path / "bad.yaml"
@@ -212,6 +214,7 @@ def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_p
     ("results-reacher-paper-budget", "results-reacher-paper-budget-pgd50", "all"),
     ("results-ip-paper-budget", "results-ip-paper-budget-adaptive", "all"),
     ("results-ip-paper-budget", "results-ip-paper-budget-pgd50", "all"),
+    ("results-ip-paper-budget", "results-ip-paper-budget-official-eval", 2),  # SAC, BDR
 ])
 def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
     main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}
@@ -228,6 +231,19 @@ def test_adaptive_attacks_are_planned_only_for_the_transform_they_search(tmp_pat
                        ("bdr", "bin-flip"), ("bdr", "random-search"), ("vq", "codeword"), ("vq", "random-search")}
 
 
+def test_a_test_time_t_is_attacked_as_the_transform_it_names(tmp_path):
+    grid = tmp_path / "specs.yaml"
+    grid.write_text("envs: [InvertedPendulum-v5]\ndefenses: {none: {}, vq: {}}\nseeds: [0]\n"
+                    "test_transforms: [bdr:0.1:floor, identity]\nevaluate: {attacks: [bin-flip, codeword]}\n")
+    plan = expand(grid, tmp_path)
+    defense = {j.hash: j.config["defense"] for j in plan.train}
+    planned = {(defense[j.run], json.loads(j.options).get("defense"), j.attack) for j in plan.evaluate}
+    assert {p for p in planned if p[2] != "natural"} == {("none", "bdr:0.1:floor", "bin-flip"),
+                                                         ("vq", "bdr:0.1:floor", "bin-flip"), ("vq", None, "codeword")}
+    assert {p[:2] for p in planned if p[2] == "natural"} == {(d, t) for d in ("none", "vq")
+                                                             for t in (None, "bdr:0.1:floor", "identity")}
+
+
 DENOISED = """
 name: denoised
 envs: [InvertedPendulum-v5]
@@ -237,12 +253,13 @@ seeds: [0]
 train: {steps: 300, warmup_steps: 150, eval_every: 300, eval_episodes: 1, checkpoint_every: 300,
         replay_size: 1000, sac: {hidden: [32, 32], batch_size: 32}}
 denoisers: {aed: {epochs: 2, refresh_every: 1, holdout: 20}, vaed: {epochs: 2, refresh_every: 1, holdout: 20}}
+test_transforms: [bdr:0.10:floor]
 evaluate: {attacks: [random, min-q], eps: [0.3], threats: [gray], episodes: 2, max_steps: 40, options: {steps: 3}}
 threads: 1
 """
 
 
-def test_denoisers_and_sa_in_a_grid_are_rows_of_their_own(tmp_path, capsys):
+def test_denoisers_test_time_ts_and_sa_in_a_grid_are_rows_of_their_own(tmp_path, capsys):
     grid = tmp_path / "denoised.yaml"
     grid.write_text(DENOISED)
     plan = expand(grid, tmp_path)
@@ -257,12 +274,14 @@ def test_denoisers_and_sa_in_a_grid_are_rows_of_their_own(tmp_path, capsys):
     assert [r["status"] for r in store.denoisers()] == ["done", "done"]
     run_dir = Path(next(r["run_dir"] for r in store.runs() if r["hash"] == plan.train[0].hash))
     assert {p.name for p in (run_dir / "denoisers").glob("*.pt")} == {"ae.pt", "vae.pt"}
-    assert len(store.evaluations()) == 4 * 3  # (SAC, SAC-SA, +aed, +vaed) x (natural, random, min-q)
+    assert len(store.evaluations()) == 6 * 3  # (SAC, SAC-SA, +aed, +vaed, both +bdr) x (natural, random, min-q)
+    assert (run_dir / "evals" / "bdr:0.1:floor" / "min-q-gray-eps0.3-steps3.json").exists()
     capsys.readouterr()
     assert main(["report", "--db", str(db)]) == 0
     rows = [line.split(" | ")[0] for line in capsys.readouterr().out.split("## Computational cost")[0].splitlines()
             if line.startswith("| SAC")]
-    assert rows == ["| SAC (1 seed)", "| SAC-TIRL-AED (1 seed)", "| SAC-TIRL-VAED (1 seed)", "| SAC-SA (1 seed)"]
+    assert rows == ["| SAC (1 seed)", "| SAC [test T: bdr:0.1:floor] (1 seed)", "| SAC-TIRL-AED (1 seed)",
+                    "| SAC-TIRL-VAED (1 seed)", "| SAC-SA (1 seed)", "| SAC-SA [test T: bdr:0.1:floor] (1 seed)"]
 
 
 def test_a_setting_written_as_an_integer_is_the_same_run_as_its_float_default(tmp_path):

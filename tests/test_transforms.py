@@ -1,4 +1,4 @@
-"""BDR and VQ: values, exact nearest codewords, online k-means, straight-through gradients."""
+"""BDR and VQ: values, exact nearest codewords, online k-means, straight-through gradients; test-time T specs."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from tirl.errors import UsageError
-from tirl.transforms import BDR, VQ, Identity, make_transform
+from tirl.transforms import BDR, VQ, Identity, canonical_spec, from_spec, is_spec, make_transform
 
 
 def test_bdr_round_is_nearest_bin() -> None:
@@ -129,3 +129,30 @@ def test_bad_transform_settings(defense: str, kwargs: dict) -> None:
 def test_identity() -> None:
     s = torch.randn(3, 4)
     assert torch.equal(Identity()(s), s)
+
+
+@pytest.mark.parametrize("spec, canonical, width, mode", [("bdr:0.1", "bdr:0.1:round", 0.1, "round"),
+                                                          ("bdr:0.10:floor", "bdr:0.1:floor", 0.1, "floor"),
+                                                          ("bdr:1e-1:round", "bdr:0.1:round", 0.1, "round"),
+                                                          ("identity", "identity", None, None)])
+def test_a_test_time_spec_names_one_transform(spec: str, canonical: str, width: float | None, mode: str | None) -> None:
+    t = from_spec(spec)
+    assert is_spec(spec) and canonical_spec(spec) == canonical
+    if width is None:
+        assert isinstance(t, Identity)
+    else:
+        s = torch.randn(50, 4)
+        assert torch.equal(t(s), BDR(width, mode)(s))
+
+
+@pytest.mark.parametrize("spec", ["bdr:", "bdr:x", "bdr:0", "bdr:-1", "bdr:inf", "bdr:nan", "bdr:0.1:ceil",
+                                  "bdr:0.1:floor:x", "vq:300"])
+def test_a_bad_test_time_spec_names_the_valid_syntax(spec: str) -> None:
+    assert is_spec(spec)
+    with pytest.raises(UsageError, match="valid: identity or bdr:<bin width>\\[:round\\|floor\\]"):
+        from_spec(spec)
+
+
+@pytest.mark.parametrize("name", ["aed", "vaed", "runs/x/denoisers/ae.pt"])
+def test_a_denoiser_is_not_a_spec(name: str) -> None:
+    assert not is_spec(name)

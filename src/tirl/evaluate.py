@@ -38,7 +38,7 @@ from tirl.provenance import provenance
 from tirl.run import TrainConfig, load_agent, method_name
 from tirl.table import seed_score
 from tirl.train import EVAL_SEED
-from tirl.transforms import Transform
+from tirl.transforms import Transform, from_spec, is_spec
 
 Log = Callable[[str], None]
 NATURAL = "natural"
@@ -55,7 +55,7 @@ class EvalSettings:
     threats: tuple[str, ...] = ("gray",)
     episodes: int = 50
     seed: int = EVAL_SEED
-    defense: str | None = None  # None: the agent's own T; else aed, vaed or a denoiser path
+    defense: str | None = None  # None: the agent's own T; else aed, vaed, a denoiser path or a T spec (bdr:0.1:floor)
     options: dict[str, Any] = field(default_factory=dict)  # attack options set explicitly (PGD settings)
     budget: float = 1.0  # scales the learned attackers' training budget
     max_steps: int | None = None  # cap on episode length (None: the environment's time limit)
@@ -240,9 +240,12 @@ def eval_path(run: Path, attack: str, threat: str, eps: float, defense: str | No
 
 
 def deployed_transform(run: Path, agent: SAC, defense: str | None) -> Transform:
-    """The transformation applied at test time: the agent's own T, or a denoiser trained for the run."""
+    """The transformation applied at test time: the agent's own T, a parameter-free T named by a spec
+    (tirl.transforms.from_spec), or a denoiser trained for the run."""
     if defense is None:
         return agent.transform
+    if is_spec(defense):
+        return from_spec(defense)
     try:
         from tirl.denoiser import load_denoiser
     except ModuleNotFoundError as e:

@@ -26,7 +26,7 @@ from tirl.envs import spaces
 from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 from tirl.presets import preset
-from tirl.transforms import make_transform
+from tirl.transforms import is_spec, make_transform
 
 
 @dataclass(frozen=True)
@@ -103,7 +103,10 @@ def as_declared(cls: type, values: dict[str, Any]) -> dict[str, Any]:
 
 def method_name(config: TrainConfig, defense: str | None) -> str:
     """The paper's row label: SAC, SAC-TIRL-BDR, SAC-TIRL-VQ, SAC-TIRL-AED, ...; SAC-SA, SAC-TIRL-VQ+SA with
-    the SA regularizer, SAC-PA-ATLA with PA-ATLA; SB3-SAC, SB3-SAC-TIRL-VQ, ... for imported models."""
+    the SA regularizer, SAC-PA-ATLA with PA-ATLA; SB3-SAC, SB3-SAC-TIRL-VQ, ... for imported models; a test-time
+    T spec in place of the agent's own: "SAC-TIRL-BDR [test T: bdr:0.1:floor]"."""
+    if defense is not None and is_spec(defense):
+        return f"{method_name(config, None)} [test T: {defense}]"
     base = "SAC" if config.origin == "tirl" else config.origin.upper()
     parts = [] if config.defense == "none" else [config.defense.upper()]
     if defense is not None:

@@ -11,6 +11,8 @@
     train: {steps: 300, warmup_steps: 100}     # TrainConfig keys (null: the env preset)
     denoisers: [aed, vaed]            # fitted to each plain SAC run; evaluated as SAC-TIRL-AED/VAED
                                       # (or {aed: {epochs: 30}}: DenoiserConfig settings per denoiser)
+    test_transforms: [bdr:0.1:floor]  # every run also evaluated with this T in place of its own
+                                      # (identity or bdr:<bW>[:round|floor]; tirl.transforms.from_spec)
     evaluate:
       attacks: [random, action-diff]
       eps: [0.3]                      # or {env: [...]}; omitted: each env's preset eps
@@ -24,7 +26,7 @@
 
 Every training job is identified by the hash of its resolved TrainConfig, so the same cell in two
 grids is one run. A denoiser job fits TIRL-AED or TIRL-VAED to a finished run's replay buffer. An
-evaluation job is (run, test-time denoiser or none, attack) over every threat x eps cell; the clean
+evaluation job is (run, test-time denoiser, T spec or none, attack) over every threat x eps cell; the clean
 ("natural") arm is a job of its own; a certification job is (BDR or VQ run, eps). `run_grid` schedules jobs on a backend as their dependencies
 finish; jobs already done in the database are skipped, so re-running a grid resumes it.
 """
@@ -51,7 +53,8 @@ SA, ATLA = ("sa_reg", "sa_eps", "sa_steps"), ("atla_steps", "atla_eps", "atla_ev
 ROBUST_TRAINING = SA + ATLA  # SAC-SA's regularizer and PA-ATLA's adversary, combinable with any defense
 DEFENSE_PARAMS = {"none": ROBUST_TRAINING, "bdr": ("bin_width", "bdr_mode", *ROBUST_TRAINING),
                   "vq": ("codebook_size", "vq_mode", *ROBUST_TRAINING)}
-TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "denoisers", "evaluate", "certify", "threads", "ensemble")
+TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "denoisers", "test_transforms", "evaluate", "certify", "threads",
+            "ensemble")
 CERTIFY_KEYS = ("episodes", "max_steps")
 CERTIFIABLE = ("bdr", "vq")  # the transforms with an exact certificate (tirl.certify)
 DENOISERS = ("aed", "vaed")  # test-time defenses fitted after training (tirl.denoiser)
@@ -253,6 +256,7 @@ def expand(path: Path, root: Path) -> Plan:
     check_keys(f"{where}: train", base, train_keys())
     settings = eval_settings(where, grid.get("evaluate") or {})
     denoisers = denoiser_settings(where, grid.get("denoisers") or {})
+    specs = test_transform_specs(where, grid.get("test_transforms"))
     certify = certify_settings(where, grid.get("certify"))
     if not isinstance(grid.get("ensemble", False), bool):
         raise UsageError(f"{where}: ensemble must be true or false, got {grid['ensemble']!r}")
@@ -265,6 +269,8 @@ def expand(path: Path, root: Path) -> Plan:
             plan.train.append(job)
             eps = eps_for(where, settings["eps"], env)
             plan.evaluate += eval_jobs(job, settings, eps, threads)
+            for spec in specs:
+                plan.evaluate += eval_jobs(job, settings, eps, threads, spec=spec)
             if certify is not None and defense in CERTIFIABLE:
                 plan.certify += [certify_job(job, e, certify, threads) for e in eps if e > 0]
             plain = defense == "none" and not job.config["sa_reg"] and not job.config["atla_steps"]
@@ -295,6 +301,18 @@ def certify_settings(where: str, given: Any) -> dict[str, Any] | None:
 def certify_job(run: TrainJob, eps: float, s: dict[str, Any], threads: int) -> CertifyJob:
     h = digest({"run": run.hash, "certify": eps, "episodes": s["episodes"], "max_steps": s["max_steps"]})
     return CertifyJob(h, run.hash, run.run_dir, float(eps), int(s["episodes"]), s["max_steps"], threads, (run.hash,))
+
+
+def test_transform_specs(where: str, given: Any) -> list[str]:
+    """The `test_transforms:` entry checked, each spec in its canonical spelling (bdr:0.10 is bdr:0.1:round)."""
+    from tirl.transforms import canonical_spec
+
+    if given is None:
+        return []
+    try:
+        return list(dict.fromkeys(canonical_spec(spec) for spec in as_list(f"{where}: test_transforms", given, str)))
+    except UsageError as e:
+        raise UsageError(f"{where}: test_transforms: {e}") from None
 
 
 def denoiser_settings(where: str, given: Any) -> dict[str, dict[str, Any]]:
@@ -389,18 +407,21 @@ def eps_for(where: str, eps: Any, env: str) -> list[float]:
 
 
 def eval_jobs(run: TrainJob, s: dict[str, Any], eps: list[float], threads: int,
-              denoiser: DenoiserJob | None = None) -> list[EvalJob]:
+              denoiser: DenoiserJob | None = None, spec: str | None = None) -> list[EvalJob]:
     """The natural job and one job per attack (over threats x eps) for a training job, or for the run
-    with a denoiser in front of its actor (after that denoiser's job)."""
+    with a denoiser in front of its actor (after that denoiser's job), or with the T a spec names."""
     from tirl.attacks import attack_class
+    from tirl.transforms import from_spec
 
     options = {"seed": s["seed"], "max_steps": s["max_steps"], "budget": float(s["budget"]),
                "attack_options": s["options"]}
     if denoiser is not None:  # the denoiser job's hash: a refit with other settings is another cell
         options.update(defense=denoiser.defense, denoiser=denoiser.hash)
+    if spec is not None:
+        options.update(defense=spec)
     options = canonical(options)
     deps = (run.hash,) if denoiser is None else (run.hash, denoiser.hash)
-    transform = run.config["defense"] if denoiser is None else denoiser.defense
+    transform = denoiser.defense if denoiser else from_spec(spec).name if spec else run.config["defense"]
     cells = {NATURAL: (("none", 0.0),)}
     cells.update({attack: tuple((t, e) for t in s["threats"] for e in eps) for attack in s["attacks"]
                   if attack_class(attack).applies_to(transform)})  # codeword on VQ runs only, bin-flip on BDR
