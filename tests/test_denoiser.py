@@ -16,9 +16,9 @@ from tirl.attacks import Attack, Victim, make_attack
 from tirl.checkpoint import read_json, write_json
 from tirl.cli import main
 from tirl.denoiser import (DenoiserConfig, fit_denoiser, load_denoiser, perturb, reconstruction_errors, replay_states,
-                           save_denoiser, split_states, train_denoiser)
+                           resolve, save_denoiser, split_states, train_denoiser, variant)
 from tirl.errors import UsageError
-from tirl.run import RunDir, load_agent
+from tirl.run import RunDir, TrainConfig, load_agent, method_name
 from tirl.transforms import Identity
 from tirl.transforms.denoise import AE, VAE, make_denoiser
 
@@ -213,6 +213,18 @@ def test_trained_denoisers_load_by_defense_name(run_copy: Path, trained_ae) -> N
     assert torch.equal(load_denoiser(run_copy, "vaed")(s), vae.denoiser(s))
     assert load_denoiser(run_copy, "vaed").beta == 1e-4
     assert read_json(run_copy / "denoisers" / "vae.json")["config"]["eps"] == EPS
+
+
+@pytest.mark.parametrize("defense, options, file, label", [
+    ("aed", {}, "denoisers/ae.pt", "SAC-TIRL-AED"),
+    ("vaed", {"clean_fraction": 0.5, "attack": "action-diff"}, "denoisers/vae[attack=action-diff,clean_fraction=0.5].pt",
+     "SAC-TIRL-VAED[attack=action-diff,clean_fraction=0.5]"),
+])
+def test_a_denoisers_settings_name_its_file_and_row(tmp_path: Path, defense: str, options: dict, file: str,
+                                                     label: str) -> None:
+    name = variant(defense, options)
+    assert resolve(tmp_path, name) == tmp_path / file
+    assert method_name(TrainConfig(env_id="InvertedPendulum-v5"), name) == label
 
 
 def test_load_rejects_missing_and_foreign_files(run_copy: Path, tmp_path: Path) -> None:

@@ -215,6 +215,7 @@ def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_p
     ("results-ip-paper-budget", "results-ip-paper-budget-adaptive", "all"),
     ("results-ip-paper-budget", "results-ip-paper-budget-pgd50", "all"),
     ("results-ip-paper-budget", "results-ip-paper-budget-official-eval", 2),  # SAC, BDR
+    ("results-ip-paper-budget", "results-ip-paper-budget-denoisers", 1),  # SAC
 ])
 def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
     main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}
@@ -244,6 +245,7 @@ def test_a_test_time_t_is_attacked_as_the_transform_it_names(tmp_path):
                                                              for t in (None, "bdr:0.1:floor", "identity")}
 
 
+FIT = "epochs=2,holdout=20,refresh_every=1"  # the denoisers' settings in DENOISED, as their variant names spell them
 DENOISED = """
 name: denoised
 envs: [InvertedPendulum-v5]
@@ -273,15 +275,22 @@ def test_denoisers_test_time_ts_and_sa_in_a_grid_are_rows_of_their_own(tmp_path,
     store = Store(db)
     assert [r["status"] for r in store.denoisers()] == ["done", "done"]
     run_dir = Path(next(r["run_dir"] for r in store.runs() if r["hash"] == plan.train[0].hash))
-    assert {p.name for p in (run_dir / "denoisers").glob("*.pt")} == {"ae.pt", "vae.pt"}
+    fits = {p.name: p.read_bytes() for p in (run_dir / "denoisers").glob("*.pt")}
+    assert set(fits) == {f"{kind}[{FIT}].pt" for kind in ("ae", "vae")}  # not the defaults: files of their own
     assert len(store.evaluations()) == 6 * 3  # (SAC, SAC-SA, +aed, +vaed, both +bdr) x (natural, random, min-q)
     assert (run_dir / "evals" / "bdr:0.1:floor" / "min-q-gray-eps0.3-steps3.json").exists()
+    refit = tmp_path / "refit.yaml"
+    refit.write_text(DENOISED.replace("vaed: {epochs: 2, refresh_every: 1, holdout: 20}", "vaed: {epochs: 1}"))
+    assert main(["grid", "run", str(refit), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
+    assert {p.name for p in (run_dir / "denoisers").glob("*.pt")} == {*fits, "vae[epochs=1].pt"}
+    assert all((run_dir / "denoisers" / name).read_bytes() == blob for name, blob in fits.items())
     capsys.readouterr()
     assert main(["report", "--db", str(db)]) == 0
     rows = [line.split(" | ")[0] for line in capsys.readouterr().out.split("## Computational cost")[0].splitlines()
             if line.startswith("| SAC")]
-    assert rows == ["| SAC (1 seed)", "| SAC [test T: bdr:0.1:floor] (1 seed)", "| SAC-TIRL-AED (1 seed)",
-                    "| SAC-TIRL-VAED (1 seed)", "| SAC-SA (1 seed)", "| SAC-SA [test T: bdr:0.1:floor] (1 seed)"]
+    assert rows == ["| SAC (1 seed)", "| SAC [test T: bdr:0.1:floor] (1 seed)", f"| SAC-TIRL-AED[{FIT}] (1 seed)",
+                    f"| SAC-TIRL-VAED[epochs=1] (1 seed)", f"| SAC-TIRL-VAED[{FIT}] (1 seed)", "| SAC-SA (1 seed)",
+                    "| SAC-SA [test T: bdr:0.1:floor] (1 seed)"]
 
 
 def test_a_setting_written_as_an_integer_is_the_same_run_as_its_float_default(tmp_path):

@@ -250,10 +250,20 @@ def save_denoiser(path: Path, denoiser: Denoiser, meta: dict[str, Any]) -> None:
     save_torch(path, {"format": FORMAT, "config": meta, "model": denoiser.state_dict()})
 
 
+def variant(defense: str, options: dict[str, Any]) -> str:
+    """The test-time defense name of a denoiser fitted with settings beside the defaults: aed, or
+    aed[clean_fraction=0.5] (a file of its own, so one run can hold several fits of a kind)."""
+    return f"{defense}[{','.join(f'{k}={v}' for k, v in sorted(options.items()))}]" if options else defense
+
+
 def resolve(run: Path, name: str) -> Path:
-    """'aed' / 'vaed' -> the run's denoiser of that kind; anything else is a path (absolute or in the run)."""
+    """'aed' / 'vaed' -> the run's denoiser of that kind, 'aed[<settings>]' -> its variant (see variant);
+    anything else is a path (absolute or in the run)."""
     if name in DEFENSE_KIND:
         return denoiser_path(run, DEFENSE_KIND[name])
+    head, bracket, settings = name.partition("[")
+    if head in DEFENSE_KIND and bracket and settings.endswith("]") and "/" not in settings:
+        return Path(run) / "denoisers" / f"{DEFENSE_KIND[head]}[{settings}.pt"
     path = Path(name)
     return path if path.is_absolute() else Path(run) / path
 

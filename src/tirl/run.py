@@ -110,7 +110,8 @@ def method_name(config: TrainConfig, defense: str | None) -> str:
     base = "SAC" if config.origin == "tirl" else config.origin.upper()
     parts = [] if config.defense == "none" else [config.defense.upper()]
     if defense is not None:
-        parts.append(defense.upper() if defense in ("aed", "vaed") else Path(defense).name)
+        head, bracket, settings = defense.partition("[")  # aed, or a variant aed[clean_fraction=0.5]
+        parts.append(head.upper() + bracket + settings if head in ("aed", "vaed") else Path(defense).name)
     sa = (["SA"] if config.sa_reg > 0 else []) + (["PA-ATLA"] if config.atla_steps > 0 else [])
     return f"{base}-TIRL-" + "+".join(parts + sa) if parts else "-".join([base, *sa])
 

@@ -99,9 +99,9 @@ def markdown_table(rows: Mapping[str, Mapping[str, Score]], columns: Sequence[st
 
 
 def row_rank(method: str) -> int:
-    """The paper's row order (SAC, BDR, VQ, AED, VAED), a method under a test-time T spec beside its own
-    row; other methods follow in the order given."""
-    base = method.split(" (")[0].split(" [test T")[0]
+    """The paper's row order (SAC, BDR, VQ, AED, VAED), a method under a test-time T spec or a denoiser
+    variant (SAC-TIRL-AED[clean_fraction=0.5]) beside its own row; other methods follow in the order given."""
+    base = method.split(" (")[0].split("[")[0].rstrip()
     return PAPER_ROWS.index(base) if base in PAPER_ROWS else len(PAPER_ROWS)
 
 

@@ -10,7 +10,8 @@
     seeds: [0, 1]
     train: {steps: 300, warmup_steps: 100}     # TrainConfig keys (null: the env preset)
     denoisers: [aed, vaed]            # fitted to each plain SAC run; evaluated as SAC-TIRL-AED/VAED
-                                      # (or {aed: {epochs: 30}}: DenoiserConfig settings per denoiser)
+                                      # (or {aed: {epochs: 30}}: DenoiserConfig settings per denoiser,
+                                      # fitted into a file and row of its own, SAC-TIRL-AED[epochs=30])
     test_transforms: [bdr:0.1:floor]  # every run also evaluated with this T in place of its own
                                       # (identity or bdr:<bW>[:round|floor]; tirl.transforms.from_spec)
     evaluate:
@@ -411,12 +412,13 @@ def eval_jobs(run: TrainJob, s: dict[str, Any], eps: list[float], threads: int,
     """The natural job and one job per attack (over threats x eps) for a training job, or for the run
     with a denoiser in front of its actor (after that denoiser's job), or with the T a spec names."""
     from tirl.attacks import attack_class
+    from tirl.denoiser import variant
     from tirl.transforms import from_spec
 
     options = {"seed": s["seed"], "max_steps": s["max_steps"], "budget": float(s["budget"]),
                "attack_options": s["options"]}
     if denoiser is not None:  # the denoiser job's hash: a refit with other settings is another cell
-        options.update(defense=denoiser.defense, denoiser=denoiser.hash)
+        options.update(defense=variant(denoiser.defense, json.loads(denoiser.options)), denoiser=denoiser.hash)
     if spec is not None:
         options.update(defense=spec)
     options = canonical(options)

@@ -139,12 +139,15 @@ def run_group(group: TrainGroup, db: str) -> tuple[str, str]:
 
 
 def fit_denoiser(job: DenoiserJob) -> dict[str, Any]:
-    """Train the run's denoiser with the paper's settings (tirl.denoiser defaults); its wall time."""
-    from tirl.denoiser import DEFENSE_KIND, DenoiserConfig, train_denoiser
+    """Train the run's denoiser with the job's settings (unset: the paper's, tirl.denoiser defaults), into the
+    file of its variant; its wall time."""
+    from tirl.denoiser import DEFENSE_KIND, DenoiserConfig, resolve, train_denoiser, variant
 
     t0 = time.perf_counter()
-    config = DenoiserConfig(kind=DEFENSE_KIND[job.defense], **json.loads(job.options))
-    train_denoiser(Path(job.run_dir), config, progress=False)
+    options = json.loads(job.options)
+    config = DenoiserConfig(kind=DEFENSE_KIND[job.defense], **options)
+    train_denoiser(Path(job.run_dir), config, out=resolve(Path(job.run_dir), variant(job.defense, options)),
+                   progress=False)
     return {"wall_s": time.perf_counter() - t0}
 
 
