@@ -249,3 +249,23 @@ def test_an_ablation_keeps_its_sac_reference_beside_runs_of_another_budget(tmp_p
     assert "SAC (steps=2000)" not in methods  # not swept over eps
     assert ablation_methods(methods, "bin_width", results) == [
         "SAC (steps=1000)", "SAC-TIRL-BDR (bin_width=0.1)", "SAC-TIRL-BDR (bin_width=0.3)"]
+
+
+@pytest.mark.parametrize("defense, row", [("aed", "SAC-TIRL-AED (steps=2000, 1 seed)"),
+                                          ("bdr:0.1:floor", "SAC [test T: bdr:0.1:floor] (steps=2000, 1 seed)")])
+def test_a_test_time_defense_row_names_the_budget_its_agents_rows_differ_in(tmp_path, defense, row):
+    store = Store(fixed_database(tmp_path))
+    config = TrainConfig(env_id="Hopper-v5", seed=0, steps=2000).resolved()  # beside the 1000-step SAC runs
+    h = digest(config.to_json())
+    store.register_run({"hash": h, "env": "Hopper-v5", "defense": "none", "params": "{}", "seed": 0,
+                        "config": canonical(config.to_json()), "run_dir": str(tmp_path / "runs" / h)})
+    store.claim("runs", h, "fixture:1")
+    store.finish("runs", h, "fixture:1", steps=2000, wall_s=20.0, steps_per_s=50.0)
+    options = canonical({**json.loads(OPTIONS), "defense": defense})
+    for attack, threat, eps in [("natural", "none", 0.0)] + [(a, "gray", 0.075) for a in ATTACK_DROP]:
+        store.upsert_evaluation({"run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
+                                 "options": options, "returns": [3500.0] * 2, "lengths": [1000, 1000], "mean": 3500.0,
+                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
+    text = render(load_results(store, ["Hopper-v5"]), "md").split("eps = 0.15")[0]
+    rows = [line.split(" | ")[0] for line in text.splitlines() if line.startswith("| SAC")]
+    assert "| SAC (steps=1000, 3 seeds)" in rows and f"| {row}" in rows

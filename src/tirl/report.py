@@ -120,17 +120,23 @@ def base_method(run: dict[str, Any]) -> str:
     return method_name(TrainConfig.from_json(run["config"]), run["test_defense"])
 
 
+def trained_as(run: dict[str, Any]) -> str:
+    """The method a run was trained as, whatever test-time defense it is evaluated with: SAC for SAC-TIRL-AED."""
+    return method_name(TrainConfig.from_json(run["config"]), None)
+
+
 def method_labels(runs: dict[str, dict[str, Any]]) -> dict[str, tuple[str, tuple]]:
-    """hash -> (the paper's row label plus the config values that tell apart methods sharing it in an env,
-    a sort key: paper row order, then those values numerically)."""
+    """hash -> (the paper's row label plus the config values that tell apart the runs trained alike in an env,
+    with or without a test-time defense (so SAC-TIRL-AED rows name the steps their SAC rows do); a sort key:
+    paper row order, then those values numerically)."""
     groups: dict[tuple, dict[str, Any]] = {}
     for r in runs.values():
         f = flat(r["config"])
-        groups.setdefault((r["env"], base_method(r), tuple(sorted(f.items()))), f)
+        groups.setdefault((r["env"], trained_as(r), tuple(sorted(f.items()))), f)
     labels = {}
     for h, r in runs.items():
         mine, base = flat(r["config"]), base_method(r)
-        rivals = [f for (env, b, _), f in groups.items() if (env, b) == (r["env"], base)]
+        rivals = [f for (env, b, _), f in groups.items() if (env, b) == (r["env"], trained_as(r))]
         differ = [k for k in mine if any(f.get(k) != mine[k] for f in rivals)]
         label = base + (f" ({', '.join(f'{k}={mine[k]}' for k in differ)})" if differ else "")
         values = tuple((0, mine[k], "") if isinstance(mine[k], (int, float)) else (1, 0, str(mine[k])) for k in differ)
