@@ -20,7 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--attack", default="min-q",
                    help=f"one of {', '.join(TRAIN_ATTACKS)} (paper: min-q; official code: action-diff)")
     t.add_argument("--clean-fraction", type=float, default=0.0,
-                   help="fraction of states kept unperturbed (official code: 0.5)")
+                   help="fraction of states kept unperturbed (paper: 0; official code: 0.5, which with Min Q "
+                        "kept InvertedPendulum's natural return where 0 lost it, RESULTS.md)")
     t.add_argument("--epochs", type=int, default=DEFAULT_EPOCHS)
     t.add_argument("--refresh-every", type=int, default=REFRESH_EVERY,
                    help="epochs between regenerations of the perturbed set")
