@@ -217,8 +217,8 @@ def test_trained_denoisers_load_by_defense_name(run_copy: Path, trained_ae) -> N
 
 @pytest.mark.parametrize("defense, options, file, label", [
     ("aed", {}, "denoisers/ae.pt", "SAC-TIRL-AED"),
-    ("vaed", {"clean_fraction": 0.5, "attack": "action-diff"}, "denoisers/vae[attack=action-diff,clean_fraction=0.5].pt",
-     "SAC-TIRL-VAED[attack=action-diff,clean_fraction=0.5]"),
+    ("vaed", {"clean_fraction": 0.5, "attack": "action-diff"},
+     "denoisers/vae[attack=action-diff,clean_fraction=0.5].pt", "SAC-TIRL-VAED[attack=action-diff,clean_fraction=0.5]"),
 ])
 def test_a_denoisers_settings_name_its_file_and_row(tmp_path: Path, defense: str, options: dict, file: str,
                                                      label: str) -> None:

@@ -54,8 +54,8 @@ SA, ATLA = ("sa_reg", "sa_eps", "sa_steps"), ("atla_steps", "atla_eps", "atla_ev
 ROBUST_TRAINING = SA + ATLA  # SAC-SA's regularizer and PA-ATLA's adversary, combinable with any defense
 DEFENSE_PARAMS = {"none": ROBUST_TRAINING, "bdr": ("bin_width", "bdr_mode", *ROBUST_TRAINING),
                   "vq": ("codebook_size", "vq_mode", *ROBUST_TRAINING)}
-TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "denoisers", "test_transforms", "evaluate", "certify", "threads",
-            "ensemble")
+TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "denoisers", "test_transforms", "evaluate", "certify",
+            "threads", "ensemble")
 CERTIFY_KEYS = ("episodes", "max_steps")
 CERTIFIABLE = ("bdr", "vq")  # the transforms with an exact certificate (tirl.certify)
 DENOISERS = ("aed", "vaed")  # test-time defenses fitted after training (tirl.denoiser)
