@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from tirl.cli import main
+from tirl.errors import UsageError
 from tirl.experiments.grid import expand, run_grid, status_lines
 from tirl.experiments.jobs import run_job
 from tirl.experiments.store import Store
@@ -224,6 +225,26 @@ def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, sha
     assert shared == main_runs if shared_runs == "all" else len(shared) == shared_runs
 
 
+@pytest.mark.parametrize("grid, seed, action_range, denoised", [
+    ("results-ip-paper-budget-s2", 2, "env", True),
+    ("results-ip-paper-budget-s3", 3, "env", True),
+    ("results-ip-paper-budget-unit-actions", 1, "unit", False),
+])
+def test_a_grid_beside_the_paper_budget_one_changes_only_what_it_says(tmp_path, grid, seed, action_range, denoised):
+    def cells(name: str) -> tuple[set[tuple[int, str]], set[str], set[tuple[str, ...]], set[tuple[str, ...]]]:
+        plan = expand(ROOT / "grids" / f"{name}.yaml", tmp_path)
+        runs = {j.hash: j.config for j in plan.train if j.config["defense"] != "vq"}  # VQ: seed 1 only
+        evals = {(runs[e.run]["defense"], e.attack, json.dumps({**json.loads(e.options), "denoiser": None}),
+                  str(e.cells)) for e in plan.evaluate if e.run in runs}
+        own = {e for e in evals if '"defense"' not in e[2]}
+        return ({(c["seed"], c["action_range"]) for c in runs.values()},
+                {json.dumps({**c, "seed": None, "action_range": None}, sort_keys=True) for c in runs.values()},
+                own, evals - own)
+
+    _, main_configs, main_own, main_denoised = cells("results-ip-paper-budget")
+    assert cells(grid) == ({(seed, action_range)}, main_configs, main_own, main_denoised if denoised else set())
+
+
 def test_adaptive_attacks_are_planned_only_for_the_transform_they_search(tmp_path):
     plan = expand(ROOT / "grids" / "results-ip-adaptive.yaml", tmp_path)
     defense = {j.hash: j.config["defense"] for j in plan.train}
@@ -301,6 +322,33 @@ def test_a_setting_written_as_an_integer_is_the_same_run_as_its_float_default(tm
         grid.write_text(f"envs: [InvertedPendulum-v5]\ndefenses: {{none: {none}}}\nseeds: [0]\ntrain: {{steps: 100}}")
         plans.append(expand(grid, tmp_path))
     assert len({p.train[0].hash for p in plans}) == 1
+
+
+def test_a_later_feature_changes_a_runs_hash_only_when_turned_on(tmp_path):
+    hashes = []
+    for i, train in enumerate(["{steps: 100}", "{steps: 100, action_range: env}", "{steps: 100, action_range: unit}"]):
+        grid = tmp_path / f"g{i}.yaml"
+        grid.write_text(f"envs: [InvertedPendulum-v5]\ndefenses: {{none: {{}}}}\nseeds: [0]\ntrain: {train}")
+        hashes.append(expand(grid, tmp_path).train[0].hash)
+    assert hashes[0] == hashes[1] != hashes[2]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("envs: [InvertedPendulum-v5]\ndefenses: {none: {}}\nseeds: [0]\ntrain: {action_range: full}")
+    with pytest.raises(UsageError, match="unknown --action-range 'full'; valid: env, unit"):
+        expand(bad, tmp_path)
+
+
+def test_a_denoiser_setting_at_its_default_is_the_plain_denoiser(tmp_path):
+    def plan(denoisers: str) -> tuple[list[tuple[str, str]], set[str]]:
+        grid = tmp_path / "g.yaml"
+        grid.write_text(f"envs: [InvertedPendulum-v5]\ndefenses: {{none: {{}}}}\nseeds: [0]\ndenoisers: {denoisers}\n")
+        p = expand(grid, tmp_path)
+        labels = {json.loads(j.options).get("defense") for j in p.evaluate}
+        return [(j.hash, j.options) for j in p.denoise], labels
+
+    plain = plan("[aed]")
+    assert plan("{aed: {clean_fraction: 0.0, epochs: 60, eps: null}}") == plain  # same fit, file and rows
+    fits, labels = plan("{aed: {clean_fraction: 0.5, epochs: 60}}")
+    assert fits[0][0] != plain[0][0][0] and labels == {None, "aed[clean_fraction=0.5]"}
 
 
 def test_ensemble_grid_trains_a_cells_seeds_together_but_not_vq(tmp_path, capsys):

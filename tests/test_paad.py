@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from tirl.agent.sac import SAC
-from tirl.attacks import Victim, make_attack
+from tirl.attacks import AttackContext, Victim, make_attack
 from tirl.attacks import paad
 from tirl.attacks.paad import PAAD, DirectorVecEnv, steer
 from tirl.attacks.pgd import PGDConfig
@@ -70,7 +70,7 @@ def test_director_env_follows_the_threat_model(threat: str) -> None:
     victim = untrained_victim(BDR(100.0), threat)  # T maps every state near the origin to 0
     normalizer = Normalizer(4)
     normalizer.freeze()
-    env = DirectorVecEnv("InvertedPendulum-v5", victim, normalizer, 0.0, PGDConfig(), 2)
+    env = DirectorVecEnv(AttackContext("InvertedPendulum-v5", normalizer, cache_dir=None), victim, 0.0, PGDConfig(), 2)
     actions, step = [], env.envs[0].step
     env.envs[0].step = lambda a: actions.append(np.array(a)) or step(a)
     env.seed(0)
@@ -87,9 +87,9 @@ def test_director_env_follows_the_threat_model(threat: str) -> None:
 def test_short_training_lowers_the_return(prepared, pendulum) -> None:
     attack, _ = prepared
     victim, context = pendulum
-    clean = run_episodes(victim, context.normalizer, context.env_id, SEEDS).returns
+    clean = run_episodes(victim, context, SEEDS).returns
     attack.reset(len(SEEDS))
-    attacked = run_episodes(victim, context.normalizer, context.env_id, SEEDS, perturb=lambda s: attack(victim, s))
+    attacked = run_episodes(victim, context, SEEDS, perturb=lambda s: attack(victim, s))
     assert attacked.returns.mean() < 0.5 * clean.mean(), (clean, attacked.returns)
 
 

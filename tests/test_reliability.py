@@ -114,7 +114,7 @@ def test_every_result_records_versions_and_git_revision(tmp_path: Path) -> None:
 def test_a_10000_episode_evaluation_streams_in_bounded_waves(tmp_path: Path, monkeypatch) -> None:
     run = untrained_run(tmp_path / "run")
     made = []
-    monkeypatch.setattr(evaluation, "make_env", lambda env_id: made.append(env_id) or make_env(env_id))
+    monkeypatch.setattr(evaluation, "make_env", lambda env_id, **kw: made.append(env_id) or make_env(env_id, **kw))
     tracemalloc.start()
     [ev] = evaluate([run], EvalSettings(attacks=(), episodes=10_000, max_steps=2))
     peak = tracemalloc.get_traced_memory()[1]

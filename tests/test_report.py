@@ -187,6 +187,23 @@ def test_a_run_that_predates_a_config_key_shares_its_methods_row(tmp_path):
     assert "| SAC (3 seeds) |" in text and "precision" not in text
 
 
+def test_a_later_feature_is_named_in_the_rows_that_turn_it_on_only(tmp_path):
+    store = Store(fixed_database(tmp_path))
+    config = TrainConfig(env_id="Hopper-v5", seed=0, steps=1000, action_range="unit").resolved()
+    h = digest(config.to_json())
+    store.register_run({"hash": h, "env": "Hopper-v5", "defense": "none", "params": "{}", "seed": 0,
+                        "config": canonical(config.to_json()), "run_dir": str(tmp_path / "runs" / h)})
+    store.claim("runs", h, "fixture:1")
+    store.finish("runs", h, "fixture:1", steps=1000, wall_s=20.0, steps_per_s=50.0)
+    for attack, threat, eps in [("natural", "none", 0.0)] + [(a, "gray", 0.075) for a in ATTACK_DROP]:
+        store.upsert_evaluation({"run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
+                                 "options": OPTIONS, "returns": [3500.0] * 2, "lengths": [1000, 1000], "mean": 3500.0,
+                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
+    text = render(load_results(store, ["Hopper-v5"]), "md").split("eps = 0.15")[0]
+    rows = [line.split(" | ")[0] for line in text.splitlines() if line.startswith("| SAC ")]
+    assert set(rows) == {"| SAC (3 seeds)", "| SAC (action_range=unit, 1 seed)"}
+
+
 def add_cells(store: Store, defense: str, attack: str, threat: str, eps: float, fraction: float) -> None:
     """Store `attack` cells for every Hopper run of `defense`: each run's natural return times fraction."""
     for run in (r for r in store.runs() if r["env"] == "Hopper-v5" and r["defense"] == defense):

@@ -50,9 +50,9 @@ def test_training_reduces_td_loss(pendulum) -> None:
 def test_attack_lowers_the_return(prepared, pendulum) -> None:
     attack, _ = prepared
     victim, context = pendulum
-    clean = run_episodes(victim, context.normalizer, context.env_id, SEEDS).returns
+    clean = run_episodes(victim, context, SEEDS).returns
     attack.reset(len(SEEDS))
-    attacked = run_episodes(victim, context.normalizer, context.env_id, SEEDS, perturb=lambda s: attack(victim, s))
+    attacked = run_episodes(victim, context, SEEDS, perturb=lambda s: attack(victim, s))
     assert attacked.returns.mean() < 0.5 * clean.mean(), (clean, attacked.returns, attack.selection)
     assert len(attack.selection["returns"]) == len(SMALL["grid"])
 

@@ -127,6 +127,7 @@ def cli(args: list[str], capsys) -> tuple[int, str]:
     (["--defense", "vq", "--codebook-size", "0"], "codebook-size"),
     (["--steps", "0"], "--steps"),
     (["--norm-freeze", "sometimes"], "--norm-freeze"),
+    (["--action-range", "full"], "unknown --action-range 'full'; valid: env, unit"),
 ])
 def test_cli_bad_input(tmp_path: Path, capsys, args: list[str], message: str) -> None:
     code, err = cli(["train", "--out", str(tmp_path / "r"), "--no-progress", *args], capsys)

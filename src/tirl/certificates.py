@@ -14,14 +14,15 @@ from typing import Any, Iterator
 QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
 
 
-def clean_states(agent, normalizer, env_id: str, seeds: list[int], max_steps: int | None) -> Iterator:
+def clean_states(agent, normalizer, env_id: str, seeds: list[int], max_steps: int | None,
+                 action_range: str = "env") -> Iterator:
     """Standardized states (live episodes, D) of each lockstep step; the agent acts tanh(mu(T(s)))."""
     import numpy as np
     import torch
 
     from tirl.envs import make_env
 
-    envs = [make_env(env_id) for _ in seeds]
+    envs = [make_env(env_id, action_range=action_range) for _ in seeds]
     try:
         obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds)]
         live, lengths = list(range(len(seeds))), [0] * len(seeds)
@@ -58,7 +59,8 @@ def certify_run(run: Path, eps: float | None, episodes: int, seed: int, max_step
     if not certifiable(transform):
         return result
     n_certified, radii = 0, []
-    for s in clean_states(agent, normalizer, config.env_id, episode_seeds(episodes, seed), max_steps):
+    for s in clean_states(agent, normalizer, config.env_id, episode_seeds(episodes, seed), max_steps,
+                          config.action_range):
         n_certified += int(certified(transform, s, eps).sum())
         radii.append(certified_radius(transform, s))
     radii = torch.cat(radii).double().numpy()

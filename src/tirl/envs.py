@@ -1,4 +1,6 @@
-"""Gymnasium MuJoCo v5 environments with actions rescaled from [-1, 1] to the real bounds."""
+"""Gymnasium MuJoCo v5 environments taking the tanh policy's actions in [-1, 1]: rescaled to the real
+bounds (action_range "env"), or sent as they are (action_range "unit", the official code's: its
+InvertedPendulum, whose bounds are [-3, 3], only ever used a third of the force range)."""
 
 from __future__ import annotations
 
@@ -7,9 +9,12 @@ import warnings
 import gymnasium as gym
 import mujoco
 import numpy as np
-from gymnasium.wrappers import RescaleAction
+from gymnasium.wrappers import RescaleAction, TransformAction
 
+from tirl.errors import UsageError
 from tirl.presets import preset
+
+ACTION_RANGES = ("env", "unit")
 
 
 def mujoco_warning(message: str) -> None:
@@ -21,24 +26,26 @@ def mujoco_warning(message: str) -> None:
 mujoco.set_mju_user_warning(mujoco_warning)
 
 
-def make_env(env_id: str, seed: int | None = None) -> gym.Env:
-    """One environment whose action space is [-1, 1]^|A| (the tanh policy's range)."""
+def make_env(env_id: str, seed: int | None = None, action_range: str = "env") -> gym.Env:
+    """One environment whose action space is [-1, 1]^|A| (the tanh policy's range), mapped onto the
+    environment's bounds ("env") or passed through unscaled ("unit"; the bounds must contain [-1, 1])."""
     preset(env_id)
+    if action_range not in ACTION_RANGES:
+        raise UsageError(f"unknown --action-range {action_range!r}; valid: {', '.join(ACTION_RANGES)}")
     env = gym.make(env_id)
-    shape = env.action_space.shape
-    env = RescaleAction(env, min_action=-np.ones(shape, np.float32), max_action=np.ones(shape, np.float32))
+    space = env.action_space
+    unit = gym.spaces.Box(-1.0, 1.0, space.shape, np.float32)
+    if action_range == "env":
+        env = RescaleAction(env, min_action=unit.low, max_action=unit.high)
+    elif np.all(space.low <= -1) and np.all(space.high >= 1):
+        env = TransformAction(env, lambda a: a, unit)
+    else:
+        env.close()
+        raise UsageError(f"--action-range unit needs bounds that contain [-1, 1]; {env_id}'s are "
+                         f"[{space.low.min():g}, {space.high.max():g}]; use --action-range env")
     if seed is not None:
         env.action_space.seed(seed)
     return env
-
-
-def make_vector_env(env_id: str, n: int) -> gym.vector.VectorEnv:
-    """n environments stepped in lockstep (same-step autoreset), for batched evaluation."""
-    preset(env_id)
-    return gym.vector.SyncVectorEnv(
-        [lambda: make_env(env_id) for _ in range(n)],
-        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
-    )
 
 
 def spaces(env_id: str) -> tuple[int, int]:

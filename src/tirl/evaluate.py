@@ -35,7 +35,7 @@ from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 from tirl.presets import preset
 from tirl.provenance import provenance
-from tirl.run import TrainConfig, load_agent, method_name
+from tirl.run import TrainConfig, is_later_feature_off, load_agent, method_name
 from tirl.table import seed_score
 from tirl.train import EVAL_SEED
 from tirl.transforms import Transform, from_spec, is_spec
@@ -287,6 +287,7 @@ class Subject:
 
     run: Path
     env_id: str
+    action_range: str
     agent: SAC
     transform: Transform
     normalizer: Normalizer
@@ -298,8 +299,8 @@ class Subject:
         """Envs for up to WAVE episodes at once, reused: every arm resets them with the same seeds."""
         agent, normalizer, config, transform = loaded
         seeds = episode_seeds(episodes, seed)
-        envs = [make_env(config.env_id) for _ in seeds[:WAVE]]
-        return cls(Path(run), config.env_id, agent, transform, normalizer, envs, seeds)
+        envs = [make_env(config.env_id, action_range=config.action_range) for _ in seeds[:WAVE]]
+        return cls(Path(run), config.env_id, config.action_range, agent, transform, normalizer, envs, seeds)
 
     def __enter__(self) -> "Subject":
         return self
@@ -350,7 +351,7 @@ def attacked_arm(subject: Subject, name: str, threat: str, eps: float, settings:
     options = attack_options(name, settings.options, settings.seed)
     attack = make_attack(name, eps, **options)
     attack.prepare(victim, AttackContext(subject.env_id, subject.normalizer, cache_dir=subject.run / "attackers",
-                                         seed=settings.seed, budget=settings.budget))
+                                         seed=settings.seed, budget=settings.budget, action_range=subject.action_range))
     arm = run_arm(victim, attack, subject.envs, subject.normalizer, subject.seeds, settings.max_steps)
     arm.attack, arm.options = name, {k: v for k, v in options.items() if k != "seed"}
     save_arm(subject.run, arm, settings, log)
@@ -416,7 +417,7 @@ def method_labels(groups: list[list[RunEvaluation]]) -> list[str]:
         first = members[0]
         rivals = [dict(g[0].group) for g in groups if (g[0].method, g[0].env_id) == (first.method, first.env_id)]
         mine = dict(first.group)
-        differ = [k for k in mine if any(r.get(k) != mine[k] for r in rivals)]
+        differ = [k for k in mine if any(r.get(k) != mine[k] for r in rivals) and not is_later_feature_off(k, mine[k])]
         labels.append(first.method + (f" ({', '.join(f'{k}={mine[k]}' for k in differ)})" if differ else ""))
     return labels
 

@@ -30,7 +30,7 @@ def train_command(config: TrainConfig) -> str:
     if config.defense == "vq":
         flags += [f"--codebook-size {config.codebook_size}", f"--vq-mode {config.vq_mode}"]
     flags += [f"--steps {config.steps}", f"--seed {config.seed}", f"--warmup {config.warmup_steps}"]
-    for name in ("norm_freeze", "eval_every", "checkpoint_every"):
+    for name in ("norm_freeze", "action_range", "eval_every", "checkpoint_every"):
         if getattr(config, name) != getattr(DEFAULTS, name):
             flags.append(f"--{name.replace('_', '-')} {getattr(config, name)}")
     return "tirl train " + " ".join(flags)

@@ -29,6 +29,15 @@ from tirl.presets import preset
 from tirl.transforms import is_spec, make_transform
 
 
+LATER_FEATURES = {"atla_steps": 0, "atla_eps": None, "atla_every": None, "precision": "fp32", "action_range": "env"}
+
+
+def is_later_feature_off(key: str, value: Any) -> bool:
+    """Whether a TrainConfig key was added after the first runs and is at its off value: run hashes leave
+    it out (old runs keep theirs) and row labels do not name it."""
+    return key in LATER_FEATURES and LATER_FEATURES[key] == value
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything that defines a training run; saved as config.json."""
@@ -55,6 +64,7 @@ class TrainConfig:
     atla_eps: float | None = None  # its adversary's radius (default with atla_steps > 0: the preset attack eps)
     atla_every: int | None = None  # steps between director trainings (default: a quarter of the post-warm-up steps)
     precision: str = "fp32"  # "bf16": the SAC update's matmuls under bf16 autocast (tirl.agent.sac)
+    action_range: str = "env"  # "unit": the policy's [-1, 1] sent unscaled (tirl.envs; the official code's)
     origin: str = "tirl"  # "tirl", or "sb3-sac" / "sb3-td3" for a model imported by `tirl sb3 import`
     sac: SACConfig = field(default_factory=SACConfig)
 

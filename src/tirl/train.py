@@ -46,6 +46,8 @@ def validate(config: TrainConfig) -> None:
         raise UsageError(f"--warmup must be >= 0, got {config.warmup_steps}")
     if config.precision not in PRECISIONS:
         raise UsageError(f"unknown --precision {config.precision!r}; valid: {', '.join(PRECISIONS)}")
+    if config.action_range != "env":  # unknown, or bounds that do not contain [-1, 1]: one line
+        make_env(config.env_id, action_range=config.action_range).close()
     if config.norm_freeze not in ("warmup", "never") and not config.norm_freeze.isdigit():
         raise UsageError(f"--norm-freeze must be 'warmup', 'never' or a step number, got {config.norm_freeze!r}")
     validate_settings(config.sa_reg, config.sa_eps, config.sa_steps, config.sa_ramp)
@@ -83,9 +85,10 @@ def check_finite(obs: np.ndarray, step: int) -> None:
                                    "the last good checkpoint is kept")
 
 
-def evaluate_policy(agent: SAC, normalizer: Normalizer, env_id: str, episodes: int) -> list[float]:
+def evaluate_policy(agent: SAC, normalizer: Normalizer, env_id: str, episodes: int,
+                    action_range: str = "env") -> list[float]:
     """Deterministic returns on the fixed evaluation seeds (no attack)."""
-    env = make_env(env_id)
+    env = make_env(env_id, action_range=action_range)
     returns = []
     for i in range(episodes):
         obs, _ = env.reset(seed=EVAL_SEED + i)
@@ -108,7 +111,7 @@ class Trainer:
         torch.manual_seed(config.seed)  # before build_agent: --seed sets the initial weights too
         self.agent, self.normalizer = build_agent(config)
         self.replay = ReplayBuffer(config.replay_size, self.agent.obs_dim, self.agent.act_dim)
-        self.env = make_env(config.env_id, seed=config.seed)
+        self.env = make_env(config.env_id, seed=config.seed, action_range=config.action_range)
         self.rng = np.random.default_rng(config.seed)
         self.step, self.episodes = 0, 0
         self.recent_returns: deque[float] = deque(maxlen=10)
@@ -202,7 +205,7 @@ class Trainer:
         True once an evaluation reaches stop_at_return (the run then checkpoints and stops)."""
         cfg, reached = self.config, False
         if self.adversary is not None and self.adversary.due(self.step):
-            self.adversary.refresh(self.agent, self.normalizer, cfg.env_id)
+            self.adversary.refresh(self.agent, self.normalizer, cfg.env_id, cfg.action_range)
         if self.step % 1000 == 0:
             self.log(self.metrics, self.bar, time.perf_counter() - self.t0, self.step - self.start_step)
         if self.step % cfg.eval_every == 0 or self.step == cfg.steps:
@@ -243,7 +246,8 @@ class Trainer:
         bar.update(self.step - bar.n)
 
     def periodic_eval(self, stop_at_return: float | None) -> bool:
-        returns = evaluate_policy(self.agent, self.normalizer, self.config.env_id, self.config.eval_episodes)
+        cfg = self.config
+        returns = evaluate_policy(self.agent, self.normalizer, cfg.env_id, cfg.eval_episodes, cfg.action_range)
         mean = float(np.mean(returns))
         self.best_eval = max(self.best_eval, mean)
         self.writer.add_scalar("eval/return", mean, self.step)

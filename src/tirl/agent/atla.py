@@ -44,10 +44,11 @@ class PAATLA:
     def make_attack(self) -> PAAD:
         return PAAD(self.eps, director_steps=self.steps, seed=self.seed * 1000 + self.refreshes)
 
-    def refresh(self, agent: SAC, normalizer: Normalizer, env_id: str) -> None:
+    def refresh(self, agent: SAC, normalizer: Normalizer, env_id: str, action_range: str = "env") -> None:
         """Train a new director against the agent as it is now (the caller's RNG state is untouched)."""
         attack = self.make_attack()
-        context = AttackContext(env_id, normalizer, cache_dir=None, seed=self.seed * 1000 + self.refreshes)
+        context = AttackContext(env_id, normalizer, cache_dir=None, seed=self.seed * 1000 + self.refreshes,
+                                action_range=action_range)
         attack.prepare(victim(agent), context)
         self.attack, self.refreshes = attack, self.refreshes + 1
 

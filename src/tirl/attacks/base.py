@@ -13,9 +13,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import gymnasium as gym
 import torch
 
 from tirl.agent.networks import Actor, TwinCritic
+from tirl.envs import make_env
 from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 from tirl.transforms import Transform
@@ -85,6 +87,11 @@ class AttackContext:
     cache_dir: Path | None  # <run>/attackers/: trained once per victim, reused afterwards
     seed: int = 0
     budget: float = 1.0  # multiplies the attacker's default training budget (steps)
+    action_range: str = "env"  # the victim run's (tirl.envs.make_env)
+
+    def make_env(self) -> gym.Env:
+        """An environment the victim acts in as it was trained to."""
+        return make_env(self.env_id, action_range=self.action_range)
 
 
 class Attack:

@@ -43,9 +43,7 @@ from tirl.attacks.base import Attack, AttackContext, Victim
 from tirl.attacks.pgd import PGDConfig, pgd_maximize
 from tirl.attacks.rollout import cache_file, pgd_settings, seeded, victim_digest
 from tirl.checkpoint import load_torch, save_torch
-from tirl.envs import make_env
 from tirl.errors import UsageError
-from tirl.normalizer import Normalizer
 
 TRAIN_SEED = 40_000_000  # director training episodes: disjoint from evaluation's 12345 + i
 OBS_CLIP, OBS_EPS = 10.0, 1e-8  # the director's own observation standardization (SB3 VecNormalize defaults)
@@ -109,9 +107,10 @@ class DirectorVecEnv(VecEnv):
     state in info["terminal_observation"] and time-limit ends marked for bootstrapping).
     """
 
-    def __init__(self, env_id: str, victim: Victim, normalizer: Normalizer, eps: float, pgd: PGDConfig, n: int,
+    def __init__(self, context: AttackContext, victim: Victim, eps: float, pgd: PGDConfig, n: int,
                  stochastic: bool = False):
-        self.envs = [make_env(env_id) for _ in range(n)]
+        self.envs = [context.make_env() for _ in range(n)]
+        normalizer = context.normalizer
         self.victim, self.normalizer, self.eps, self.pgd, self.stochastic = victim, normalizer, eps, pgd, stochastic
         super().__init__(n, gym.spaces.Box(-np.inf, np.inf, (normalizer.dim,), np.float32),
                          gym.spaces.Box(-1.0, 1.0, (victim.actor.act_dim,), np.float32))
@@ -195,8 +194,7 @@ def own_rng() -> Iterator[None]:
 def train_director(victim: Victim, context: AttackContext, eps: float, pgd: PGDConfig,
                    config: DirectorConfig, steps: int) -> dict[str, torch.Tensor]:
     """PPO on the director's MDP; returns the Director's state_dict. The caller's RNG state is untouched."""
-    env = VecNormalize(DirectorVecEnv(context.env_id, victim, context.normalizer, eps, pgd, config.n_envs,
-                                      config.stochastic_victim),
+    env = VecNormalize(DirectorVecEnv(context, victim, eps, pgd, config.n_envs, config.stochastic_victim),
                        gamma=config.gamma, clip_obs=OBS_CLIP, epsilon=OBS_EPS)
     with own_rng():
         model = PPO("MlpPolicy", env, learning_rate=lambda progress: config.lr * progress, n_steps=config.n_steps,

@@ -44,7 +44,6 @@ from tirl.attacks.base import Attack, AttackContext, Victim
 from tirl.attacks.pgd import PGDConfig, pgd_maximize
 from tirl.attacks.rollout import Transitions, cache_file, pgd_settings, run_episodes, seeded, victim_digest
 from tirl.checkpoint import load_torch, save_torch
-from tirl.envs import make_env
 from tirl.errors import UsageError
 
 # (regularizer weight, action eps): plain Sarsa plus a 3 x 2 grid from the SA-PPO/SA-DDPG scan.
@@ -160,11 +159,11 @@ def train_critics(data: Transitions, a2: torch.Tensor, config: SarsaConfig, upda
 def collect(victim: Victim, context: AttackContext, config: SarsaConfig, steps: int,
             generator: torch.Generator) -> Transitions:
     """At least `steps` transitions of the victim's own noisy play, in rounds of lockstep episodes."""
-    envs = [make_env(context.env_id) for _ in range(ROUND)]
+    envs = [context.make_env() for _ in range(ROUND)]
     parts: list[Transitions] = []
     while sum(len(p) for p in parts) < steps:
         seeds = [DATA_SEED + 100_000 * context.seed + ROUND * len(parts) + j for j in range(ROUND)]
-        rollout = run_episodes(victim, context.normalizer, context.env_id, seeds, action_noise=config.action_noise,
+        rollout = run_episodes(victim, context, seeds, action_noise=config.action_noise,
                                record=True, generator=generator, envs=envs)
         parts.append(rollout.transitions)
     for env in envs:
@@ -256,7 +255,7 @@ class RobustSarsa(Attack):
         generator, means = torch.Generator().manual_seed(context.seed), []
         for i in range(critics.k):
             critic = critics.member(i)
-            rollout = run_episodes(victim, context.normalizer, context.env_id, seeds,
+            rollout = run_episodes(victim, context, seeds,
                                    perturb=lambda s: min_q_states(victim, critic, s, self.eps, self.pgd, generator))
             means.append(float(rollout.returns.mean()))
         returns = torch.tensor(means)

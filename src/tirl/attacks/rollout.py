@@ -20,7 +20,6 @@ import torch
 
 from tirl.attacks.base import AttackContext, Victim
 from tirl.attacks.pgd import PGDConfig
-from tirl.envs import make_env
 from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 
@@ -54,7 +53,7 @@ class Rollout:
     transitions: Transitions | None = None
 
 
-def run_episodes(victim: Victim, normalizer: Normalizer, env_id: str, seeds: list[int],
+def run_episodes(victim: Victim, context: AttackContext, seeds: list[int],
                  perturb: Perturb | None = None, action_noise: float = 0.0, record: bool = False,
                  generator: torch.Generator | None = None, envs: list[gym.Env] | None = None,
                  stochastic: bool = False) -> Rollout:
@@ -68,7 +67,8 @@ def run_episodes(victim: Victim, normalizer: Normalizer, env_id: str, seeds: lis
     `envs` (at least one per seed) lets a caller reuse environments across calls; they stay open.
     """
     owned = envs is None
-    envs = [make_env(env_id) for _ in seeds] if owned else envs[:len(seeds)]
+    normalizer = context.normalizer
+    envs = [context.make_env() for _ in seeds] if owned else envs[:len(seeds)]
     obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds)]
     returns = np.zeros(len(seeds))
     live = list(range(len(seeds)))

@@ -43,6 +43,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                   "(default: a quarter of the post-warm-up steps)")
     p.add_argument("--precision", default="fp32",
                    help="fp32, or bf16: the SAC update's matmuls under bf16 autocast (fast on CPUs with AMX)")
+    p.add_argument("--action-range", default="env",
+                   help="env: the policy's [-1, 1] rescaled to the environment's bounds; unit: sent unscaled, as the "
+                        "official code did (its InvertedPendulum used a third of the [-3, 3] force range)")
     p.add_argument("--eval-every", type=int, default=10_000)
     p.add_argument("--checkpoint-every", type=int, default=10_000)
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
@@ -81,7 +84,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                              checkpoint_every=args.checkpoint_every, sa_reg=args.sa_reg, sa_eps=args.sa_eps,
                              sa_steps=args.sa_steps, sa_ramp=args.sa_ramp,
                              atla_steps=args.atla_steps if args.pa_atla else 0, atla_eps=args.atla_eps,
-                             atla_every=args.atla_every, precision=args.precision)
+                             atla_every=args.atla_every, precision=args.precision, action_range=args.action_range)
         sa = ("-sa" if args.sa_reg else "") + ("-pa-atla" if args.pa_atla else "")
         if args.seeds is not None:
             seeds = parse_seeds(args.seeds)

@@ -191,12 +191,11 @@ def digest(obj: Any) -> str:
     return hashlib.sha256(canonical(obj).encode()).hexdigest()[:16]
 
 
-OFF_BY_DEFAULT = {"atla_steps": 0, "atla_eps": None, "atla_every": None, "precision": "fp32"}  # keys added later
-
-
 def config_digest(config: dict[str, Any]) -> str:
     """A training config's hash; features added later are left out while off, so old runs keep their hash."""
-    return digest({k: v for k, v in config.items() if not (k in OFF_BY_DEFAULT and v == OFF_BY_DEFAULT[k])})
+    from tirl.run import is_later_feature_off
+
+    return digest({k: v for k, v in config.items() if not is_later_feature_off(k, v)})
 
 
 def load(path: Path) -> dict[str, Any]:
@@ -317,19 +316,20 @@ def test_transform_specs(where: str, given: Any) -> list[str]:
 
 
 def denoiser_settings(where: str, given: Any) -> dict[str, dict[str, Any]]:
-    """The `denoisers:` entry (a list of names, or name -> DenoiserConfig settings) as name -> settings."""
+    """The `denoisers:` entry (a list of names, or name -> DenoiserConfig settings) as name -> the settings
+    that differ from the defaults (so {clean_fraction: 0.0} is the plain aed, one fit and one row)."""
     from tirl.denoiser import DEFENSE_KIND, DenoiserConfig
 
     named = dict.fromkeys(as_list(f"{where}: denoisers", given, str), None) if not isinstance(given, dict) else given
     check_keys(f"{where}: denoisers", named, DENOISERS)
-    valid = [f.name for f in dataclasses.fields(DenoiserConfig) if f.name != "kind"]
+    defaults = {f.name: f.default for f in dataclasses.fields(DenoiserConfig) if f.name != "kind"}
     for defense, options in named.items():
-        check_keys(f"{where}: denoisers.{defense}", options or {}, valid)
+        check_keys(f"{where}: denoisers.{defense}", options or {}, list(defaults))
         try:
             DenoiserConfig(kind=DEFENSE_KIND[defense], **(options or {})).validate()
         except UsageError as e:
             raise UsageError(f"{where}: denoisers.{defense}: {e}") from None
-    return {defense: dict(options or {}) for defense, options in named.items()}
+    return {defense: {k: v for k, v in (options or {}).items() if v != defaults[k]} for defense, options in named.items()}
 
 
 def defense_cells(where: str, defenses: Any) -> list[tuple[str, dict[str, Any]]]:
