@@ -53,6 +53,23 @@ def fixed_database(tmp: Path) -> Path:
     return tmp / "fixed.db"
 
 
+def add_sac_run(store: Store, tmp: Path, config: TrainConfig, cells: list[tuple[str, str, float]],
+                options: str = OPTIONS) -> None:
+    """Store one more finished Hopper SAC run of `config` whose every (attack, threat, eps) cell returns 3500."""
+    h = digest(config.to_json())
+    store.register_run({"hash": h, "env": "Hopper-v5", "defense": "none", "params": "{}", "seed": config.seed,
+                        "config": canonical(config.to_json()), "run_dir": str(tmp / "runs" / h)})
+    store.claim("runs", h, "fixture:1")
+    store.finish("runs", h, "fixture:1", steps=config.steps, wall_s=20.0, steps_per_s=50.0)
+    for attack, threat, eps in cells:
+        store.upsert_evaluation({"run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
+                                 "options": options, "returns": [3500.0] * 2, "lengths": [1000, 1000], "mean": 3500.0,
+                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
+
+
+ALL_CELLS = [("natural", "none", 0.0)] + [(a, "gray", 0.075) for a in ATTACK_DROP]
+
+
 @pytest.mark.parametrize("fmt, name", [("md", "report.md"), ("latex", "report.tex")])
 def test_report_matches_golden(tmp_path, capsys, fmt, name):
     db = fixed_database(tmp_path)
@@ -189,16 +206,8 @@ def test_a_run_that_predates_a_config_key_shares_its_methods_row(tmp_path):
 
 def test_a_later_feature_is_named_in_the_rows_that_turn_it_on_only(tmp_path):
     store = Store(fixed_database(tmp_path))
-    config = TrainConfig(env_id="Hopper-v5", seed=0, steps=1000, action_range="unit").resolved()
-    h = digest(config.to_json())
-    store.register_run({"hash": h, "env": "Hopper-v5", "defense": "none", "params": "{}", "seed": 0,
-                        "config": canonical(config.to_json()), "run_dir": str(tmp_path / "runs" / h)})
-    store.claim("runs", h, "fixture:1")
-    store.finish("runs", h, "fixture:1", steps=1000, wall_s=20.0, steps_per_s=50.0)
-    for attack, threat, eps in [("natural", "none", 0.0)] + [(a, "gray", 0.075) for a in ATTACK_DROP]:
-        store.upsert_evaluation({"run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
-                                 "options": OPTIONS, "returns": [3500.0] * 2, "lengths": [1000, 1000], "mean": 3500.0,
-                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
+    add_sac_run(store, tmp_path, TrainConfig(env_id="Hopper-v5", seed=0, steps=1000, action_range="unit").resolved(),
+                ALL_CELLS)
     text = render(load_results(store, ["Hopper-v5"]), "md").split("eps = 0.15")[0]
     rows = [line.split(" | ")[0] for line in text.splitlines() if line.startswith("| SAC ")]
     assert set(rows) == {"| SAC (3 seeds)", "| SAC (action_range=unit, 1 seed)"}
@@ -249,18 +258,9 @@ def test_a_sweep_with_fewer_attacks_still_draws_every_eps(tmp_path):
 def test_an_ablation_keeps_its_sac_reference_beside_runs_of_another_budget(tmp_path):
     from tirl.report import ablation_methods, ablation_series
 
-    db = fixed_database(tmp_path)
-    store = Store(db)
-    config = TrainConfig(env_id="Hopper-v5", seed=0, steps=2000).resolved()  # a longer SAC run: one eps only
-    h = digest(config.to_json())
-    store.register_run({"hash": h, "env": "Hopper-v5", "defense": "none", "params": "{}", "seed": 0,
-                        "config": canonical(config.to_json()), "run_dir": str(tmp_path / "runs" / h)})
-    store.claim("runs", h, "fixture:1")
-    store.finish("runs", h, "fixture:1", steps=2000, wall_s=20.0, steps_per_s=50.0)
-    for attack, threat, eps in (("natural", "none", 0.0), ("min-q", "gray", 0.075)):
-        store.upsert_evaluation({"run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
-                                 "options": OPTIONS, "returns": [3500.0] * 2, "lengths": [1000, 1000], "mean": 3500.0,
-                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
+    store = Store(fixed_database(tmp_path))
+    add_sac_run(store, tmp_path, TrainConfig(env_id="Hopper-v5", seed=0, steps=2000).resolved(),  # one eps only
+                [("natural", "none", 0.0), ("min-q", "gray", 0.075)])
     results = load_results(store, ["Hopper-v5"])
     methods = sorted(ablation_series(results)[("Hopper-v5", "gray")]["min-q"])
     assert "SAC (steps=2000)" not in methods  # not swept over eps
@@ -272,17 +272,8 @@ def test_an_ablation_keeps_its_sac_reference_beside_runs_of_another_budget(tmp_p
                                           ("bdr:0.1:floor", "SAC [test T: bdr:0.1:floor] (steps=2000, 1 seed)")])
 def test_a_test_time_defense_row_names_the_budget_its_agents_rows_differ_in(tmp_path, defense, row):
     store = Store(fixed_database(tmp_path))
-    config = TrainConfig(env_id="Hopper-v5", seed=0, steps=2000).resolved()  # beside the 1000-step SAC runs
-    h = digest(config.to_json())
-    store.register_run({"hash": h, "env": "Hopper-v5", "defense": "none", "params": "{}", "seed": 0,
-                        "config": canonical(config.to_json()), "run_dir": str(tmp_path / "runs" / h)})
-    store.claim("runs", h, "fixture:1")
-    store.finish("runs", h, "fixture:1", steps=2000, wall_s=20.0, steps_per_s=50.0)
-    options = canonical({**json.loads(OPTIONS), "defense": defense})
-    for attack, threat, eps in [("natural", "none", 0.0)] + [(a, "gray", 0.075) for a in ATTACK_DROP]:
-        store.upsert_evaluation({"run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
-                                 "options": options, "returns": [3500.0] * 2, "lengths": [1000, 1000], "mean": 3500.0,
-                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
+    add_sac_run(store, tmp_path, TrainConfig(env_id="Hopper-v5", seed=0, steps=2000).resolved(),  # beside 1000 steps
+                ALL_CELLS, canonical({**json.loads(OPTIONS), "defense": defense}))
     text = render(load_results(store, ["Hopper-v5"]), "md").split("eps = 0.15")[0]
     rows = [line.split(" | ")[0] for line in text.splitlines() if line.startswith("| SAC")]
     assert "| SAC (steps=1000, 3 seeds)" in rows and f"| {row}" in rows
