@@ -219,13 +219,16 @@ def test_cli_bad_runs_exit_2_with_one_line(tmp_path: Path, capsys, make, message
     assert not (good / "evals").exists()  # every run is checked before any episode is played
 
 
-@pytest.mark.parametrize("defense, spec", [("bdr", "bdr:0.50"), ("none", "identity")])
-def test_a_test_time_spec_of_the_agents_own_t_reproduces_its_arms(tmp_path: Path, defense: str, spec: str) -> None:
+@pytest.mark.parametrize("defense, spec, spelled", [("bdr", "bdr:0.50", "bdr:0.5:round"),
+                                                    ("none", "identity", "identity")])
+def test_a_test_time_spec_of_the_agents_own_t_reproduces_its_arms(tmp_path: Path, defense: str, spec: str,
+                                                                 spelled: str) -> None:
     run = untrained_run(tmp_path / "run", defense=defense)  # BDR(0.5, round)
     own = evaluate([run], QUICK)[0]
     named = evaluate([run], dataclasses.replace(QUICK, defense=spec))[0]
     assert numbers(named) == numbers(own)
-    assert named.method.endswith(f"[test T: {spec}]") and named.group != own.group
+    assert named.method.endswith(f"[test T: {spelled}]") and named.group != own.group
+    assert (run / "evals" / spelled / "natural.json").exists()  # one spelling for library and CLI callers
 
 
 def test_cli_test_time_spec_files_its_arms_under_its_canonical_name(tmp_path: Path, capsys) -> None:

@@ -38,7 +38,7 @@ from tirl.provenance import provenance
 from tirl.run import TrainConfig, is_later_feature_off, load_agent, method_name
 from tirl.table import seed_score
 from tirl.train import EVAL_SEED
-from tirl.transforms import Transform, from_spec, is_spec
+from tirl.transforms import Transform, canonical_spec, from_spec, is_spec
 
 Log = Callable[[str], None]
 NATURAL = "natural"
@@ -59,6 +59,11 @@ class EvalSettings:
     options: dict[str, Any] = field(default_factory=dict)  # attack options set explicitly (PGD settings)
     budget: float = 1.0  # scales the learned attackers' training budget
     max_steps: int | None = None  # cap on episode length (None: the environment's time limit)
+
+    def __post_init__(self) -> None:
+        """A T spec in its one spelling (bdr:0.10 is bdr:0.1:round), so its arms' files and rows are one."""
+        if self.defense is not None and is_spec(self.defense):
+            object.__setattr__(self, "defense", canonical_spec(self.defense))
 
 
 @dataclass

@@ -11,7 +11,7 @@ from pathlib import Path
 from tirl.attacks import PAPER_ATTACKS
 from tirl.attacks.base import THREATS
 from tirl.errors import UsageError
-from tirl.transforms import SPEC_SYNTAX, canonical_spec, is_spec
+from tirl.transforms import SPEC_SYNTAX
 from tirl.train import EVAL_SEED
 
 LARGE_EPS = 3.0  # std units: standardized states mostly lie within +-3
@@ -70,11 +70,6 @@ def attack_names(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
-def defense_arg(text: str | None) -> str | None:
-    """--defense as given, a T spec in its one canonical spelling (so bdr:0.10 and bdr:0.1:round share files)."""
-    return canonical_spec(text) if text is not None and is_spec(text) else text
-
-
 def cmd_evaluate(args: argparse.Namespace) -> int:
     import torch
 
@@ -86,7 +81,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"tirl: warning: --eps {args.eps:g} is larger than {LARGE_EPS:g} std: the ball covers most of the "
               "standardized state range, so returns measure little beyond noise", file=sys.stderr)
     settings = EvalSettings(attacks=attack_names(args.attacks), eps=args.eps, threats=threats(args.threat),
-                            episodes=args.episodes, seed=args.seed, defense=defense_arg(args.defense),
+                            episodes=args.episodes, seed=args.seed, defense=args.defense,
                             options=pgd_options(args), budget=args.attack_budget, max_steps=args.max_steps)
     summaries = aggregate(evaluate(args.runs, settings, log=lambda line: print(line, file=sys.stderr)))
     if args.json:
