@@ -225,24 +225,27 @@ def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, sha
     assert shared == main_runs if shared_runs == "all" else len(shared) == shared_runs
 
 
-@pytest.mark.parametrize("grid, seed, action_range, denoised", [
-    ("results-ip-paper-budget-s2", 2, "env", True),
-    ("results-ip-paper-budget-s3", 3, "env", True),
-    ("results-ip-paper-budget-unit-actions", 1, "unit", False),
+SETUP = ("seed", "action_range", "norm_freeze")  # what the grids beside the IP paper-budget one change
+
+
+@pytest.mark.parametrize("grid, setup, denoised", [
+    ("results-ip-paper-budget-s2", (2, "env", "warmup"), True),
+    ("results-ip-paper-budget-s3", (3, "env", "warmup"), True),
+    ("results-ip-paper-budget-unit-actions", (1, "unit", "warmup"), False),
+    ("results-ip-paper-budget-official-stats", (1, "env", "never"), False),
 ])
-def test_a_grid_beside_the_paper_budget_one_changes_only_what_it_says(tmp_path, grid, seed, action_range, denoised):
-    def cells(name: str) -> tuple[set[tuple[int, str]], set[str], set[tuple[str, ...]], set[tuple[str, ...]]]:
+def test_a_grid_beside_the_paper_budget_one_changes_only_what_it_says(tmp_path, grid, setup, denoised):
+    def cells(name: str) -> tuple[set[tuple], set[str], set[tuple[str, ...]], set[tuple[str, ...]]]:
         plan = expand(ROOT / "grids" / f"{name}.yaml", tmp_path)
         runs = {j.hash: j.config for j in plan.train if j.config["defense"] != "vq"}  # VQ: seed 1 only
         evals = {(runs[e.run]["defense"], e.attack, json.dumps({**json.loads(e.options), "denoiser": None}),
                   str(e.cells)) for e in plan.evaluate if e.run in runs}
         own = {e for e in evals if '"defense"' not in e[2]}
-        return ({(c["seed"], c["action_range"]) for c in runs.values()},
-                {json.dumps({**c, "seed": None, "action_range": None}, sort_keys=True) for c in runs.values()},
-                own, evals - own)
+        return ({tuple(c[k] for k in SETUP) for c in runs.values()},
+                {json.dumps({**c, **dict.fromkeys(SETUP)}, sort_keys=True) for c in runs.values()}, own, evals - own)
 
     _, main_configs, main_own, main_denoised = cells("results-ip-paper-budget")
-    assert cells(grid) == ({(seed, action_range)}, main_configs, main_own, main_denoised if denoised else set())
+    assert cells(grid) == ({setup}, main_configs, main_own, main_denoised if denoised else set())
 
 
 def test_adaptive_attacks_are_planned_only_for_the_transform_they_search(tmp_path):
