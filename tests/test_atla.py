@@ -104,12 +104,15 @@ def test_schedule_defaults_and_method_names() -> None:
     assert method_name(dataclasses.replace(config, defense="vq"), None) == "SAC-TIRL-VQ+PA-ATLA"
 
 
-def test_grid_hash_of_runs_without_pa_atla_is_unchanged() -> None:
+ADDED_LATER = ("atla_steps", "atla_eps", "atla_every", "precision", "action_range")  # after the first runs
+
+
+def test_grid_hash_of_runs_without_the_later_features_is_unchanged() -> None:
     plain = TrainConfig(env_id=PENDULUM).resolved().to_json()
-    old = {k: v for k, v in plain.items() if not k.startswith("atla_") and k != "precision"}  # from before both
-    assert config_digest({**plain, "precision": "bf16"}) != digest(old)
+    old = {k: v for k, v in plain.items() if k not in ADDED_LATER}  # as hashed before any of them existed
     assert config_digest(plain) == digest(old)
-    assert config_digest({**plain, "atla_steps": 100}) != digest(old)
+    for key, on in (("atla_steps", 100), ("precision", "bf16"), ("action_range", "unit")):
+        assert config_digest({**plain, key: on}) != digest(old)
 
 
 @pytest.mark.parametrize("flags, message", [
