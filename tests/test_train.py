@@ -31,7 +31,8 @@ def test_vq_agent_learns_pendulum(trained_pendulum) -> None:
     assert max(e["mean"] for e in evals) >= LEARNED
     assert evals[-1]["step"] <= pendulum_config("vq").steps
     agent, normalizer, _ = load_agent(run)
-    assert np.mean(evaluate_policy(agent, normalizer, PENDULUM, 3)) >= LEARNED
+    reloaded = evaluate_policy(agent, normalizer, PENDULUM, len(evals[-1]["returns"]))
+    assert reloaded == evals[-1]["returns"] and np.mean(reloaded) >= LEARNED  # the saved agent is the one that learned
 
 
 @pytest.mark.parametrize("defense", ["none", "bdr", "vq"])
