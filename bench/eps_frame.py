@@ -1,12 +1,12 @@
 """How far eps moves each observation dimension: a run's normalizer std beside the spread of its own play.
 
 eps is in the normalizer's std units. A run whose statistics froze at the end of warm-up (tirl's default)
-measures eps against the random warm-up's spread; the official code's statistics never freeze, so by the
-end of training they are mostly the trained agent's own play (the play's spread approximates that
-frame; it leaves out the early, less skilled episodes the running moments also hold). This prints, per dimension, the run's std,
-the std of the states its agent visits in clean deterministic episodes (floored at the same 0.1), and the
-raw-unit eps of each frame; a ratio above 1 means the run's eps is a larger perturbation than it would be
-in its play's frame.
+measures eps against the random warm-up's spread; the official code's statistics never freeze, so they
+also hold every state of training (a run trained with norm_freeze=never shows that frame as its own std;
+the play's spread below is what it would tend to if only the trained agent's states counted). This
+prints, per dimension, the run's std, the std of the states its agent visits in clean deterministic
+episodes (floored at the same 0.1), and the raw-unit eps of each frame; a ratio above 1 means the run's
+eps is a larger perturbation than it would be in its play's frame.
 
     .venv/bin/python bench/eps_frame.py agents/InvertedPendulum-v5/sac --episodes 5
 """
