@@ -218,6 +218,7 @@ def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_p
     ("results-ip-paper-budget", "results-ip-paper-budget-official-eval", 2),  # SAC, BDR
     ("results-ip-paper-budget", "results-ip-paper-budget-denoisers", 1),  # SAC
     ("results-ip-paper-budget", "results-ip-paper-budget-denoisers-official", 1),
+    ("results-ip-paper-budget-official-stats", "results-ip-paper-budget-official-stats-adaptive", "all"),
 ])
 def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
     main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}
