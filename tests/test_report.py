@@ -204,7 +204,7 @@ def test_a_run_that_predates_a_config_key_shares_its_methods_row(tmp_path):
     assert "| SAC (3 seeds) |" in text and "precision" not in text
 
 
-def test_a_later_feature_is_named_in_the_rows_that_turn_it_on_only(tmp_path):
+def test_a_row_label_names_a_departure_from_the_defaults_not_the_default(tmp_path):
     store = Store(fixed_database(tmp_path))
     add_sac_run(store, tmp_path, TrainConfig(env_id="Hopper-v5", seed=0, steps=1000, action_range="unit").resolved(),
                 ALL_CELLS)

@@ -35,7 +35,7 @@ from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 from tirl.presets import preset
 from tirl.provenance import provenance
-from tirl.run import TrainConfig, is_later_feature_off, load_agent, method_name
+from tirl.run import TrainConfig, load_agent, method_name
 from tirl.table import seed_score
 from tirl.train import EVAL_SEED
 from tirl.transforms import Transform, canonical_spec, from_spec, is_spec
@@ -422,7 +422,7 @@ def method_labels(groups: list[list[RunEvaluation]]) -> list[str]:
         first = members[0]
         rivals = [dict(g[0].group) for g in groups if (g[0].method, g[0].env_id) == (first.method, first.env_id)]
         mine = dict(first.group)
-        differ = [k for k in mine if any(r.get(k) != mine[k] for r in rivals) and not is_later_feature_off(k, mine[k])]
+        differ = [k for k in mine if any(r.get(k) != mine[k] for r in rivals) and not TrainConfig.is_default(k, mine[k])]
         labels.append(first.method + (f" ({', '.join(f'{k}={mine[k]}' for k in differ)})" if differ else ""))
     return labels
 

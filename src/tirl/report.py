@@ -25,7 +25,7 @@ from tirl.errors import UsageError
 from tirl.experiments.store import Store, canonical
 from tirl.paper import PAPER, protocol
 from tirl.plots import pyplot, save_figure
-from tirl.run import TrainConfig, is_later_feature_off, method_name
+from tirl.run import TrainConfig, method_name
 from tirl.table import (LABELS, ORDER, Score, bold_cells, digits_for, format_score, markdown_table, row_rank,
                         seed_score)
 
@@ -137,7 +137,7 @@ def method_labels(runs: dict[str, dict[str, Any]]) -> dict[str, tuple[str, tuple
     for h, r in runs.items():
         mine, base = flat(r["config"]), base_method(r)
         rivals = [f for (env, b, _), f in groups.items() if (env, b) == (r["env"], trained_as(r))]
-        differ = [k for k in mine if any(f.get(k) != mine[k] for f in rivals) and not is_later_feature_off(k, mine[k])]
+        differ = [k for k in mine if any(f.get(k) != mine[k] for f in rivals) and not TrainConfig.is_default(k, mine[k])]
         label = base + (f" ({', '.join(f'{k}={mine[k]}' for k in differ)})" if differ else "")
         values = tuple((0, mine[k], "") if isinstance(mine[k], (int, float)) else (1, 0, str(mine[k])) for k in differ)
         labels[h] = (label, (row_rank(label), base, values))

@@ -34,7 +34,7 @@ LATER_FEATURES = {"atla_steps": 0, "atla_eps": None, "atla_every": None, "precis
 
 def is_later_feature_off(key: str, value: Any) -> bool:
     """Whether a TrainConfig key was added after the first runs and is at its off value: run hashes leave
-    it out (old runs keep theirs) and row labels do not name it."""
+    it out, so old runs keep theirs."""
     return key in LATER_FEATURES and LATER_FEATURES[key] == value
 
 
@@ -86,6 +86,15 @@ class TrainConfig:
             r = dataclasses.replace(r, atla_eps=p.attack_eps if r.atla_eps is None else r.atla_eps,
                                     atla_every=max(quarter, 1) if r.atla_every is None else r.atla_every)
         return r
+
+    @classmethod
+    def is_default(cls, key: str, value: Any) -> bool:
+        """Whether a config value (sac.<name> for the SAC ones) is its field's default: row labels name the
+        values rival rows differ in, but not a default one (SAC (norm_freeze=never) beside plain SAC)."""
+        head, _, name = key.partition(".")
+        fields = dataclasses.fields(SACConfig) if head == "sac" and name else dataclasses.fields(cls)
+        return any(f.name == (name or head) and f.default is not dataclasses.MISSING and f.default == value
+                   for f in fields)
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
