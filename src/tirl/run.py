@@ -29,13 +29,13 @@ from tirl.presets import preset
 from tirl.transforms import is_spec, make_transform
 
 
-LATER_FEATURES = {"atla_steps": 0, "atla_eps": None, "atla_every": None, "precision": "fp32", "action_range": "env"}
+LATER_FEATURES = ("atla_steps", "atla_eps", "atla_every", "precision", "action_range")  # after the first runs
 
 
 def is_later_feature_off(key: str, value: Any) -> bool:
-    """Whether a TrainConfig key was added after the first runs and is at its off value: run hashes leave
-    it out, so old runs keep theirs."""
-    return key in LATER_FEATURES and LATER_FEATURES[key] == value
+    """Whether a TrainConfig key was added after the first runs and is at its default (off) value: run hashes
+    leave it out, so old runs keep theirs."""
+    return key in LATER_FEATURES and TrainConfig.is_default(key, value)
 
 
 @dataclass(frozen=True)
