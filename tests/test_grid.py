@@ -220,6 +220,7 @@ def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_p
     ("results-ip-paper-budget", "results-ip-paper-budget-denoisers-official", 1),
     ("results-ip-paper-budget-official-stats", "results-ip-paper-budget-official-stats-adaptive", "all"),
     ("results-ip-paper-budget-official-stats-s2", "results-ip-paper-budget-official-stats-s2-adaptive", "all"),
+    ("results-ip-paper-budget-official-stats-s3", "results-ip-paper-budget-official-stats-s3-adaptive", "all"),
 ])
 def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
     main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}
@@ -236,6 +237,7 @@ SETUP = ("seed", "action_range", "norm_freeze")  # what the grids beside the IP 
     ("results-ip-paper-budget-unit-actions", (1, "unit", "warmup"), False),
     ("results-ip-paper-budget-official-stats", (1, "env", "never"), True),
     ("results-ip-paper-budget-official-stats-s2", (2, "env", "never"), True),
+    ("results-ip-paper-budget-official-stats-s3", (3, "env", "never"), True),
 ])
 def test_a_grid_beside_the_paper_budget_one_changes_only_what_it_says(tmp_path, grid, setup, denoised):
     def cells(name: str) -> tuple[set[tuple], set[str], set[tuple[str, ...]], set[tuple[str, ...]]]:
