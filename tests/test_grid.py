@@ -253,11 +253,11 @@ def test_a_grid_beside_the_paper_budget_one_changes_only_what_it_says(tmp_path, 
     assert cells(grid) == ({setup}, main_configs, main_own, main_denoised if denoised else set())
 
 
-def test_the_reacher_official_stats_grid_reruns_sac_and_bdr_seeds_1_2_in_the_other_frame(tmp_path):
+def test_the_reacher_official_stats_grid_reruns_sac_and_bdr_in_the_other_frame(tmp_path):
     def cells(name: str) -> tuple[dict[tuple, dict], set[tuple]]:
         plan = expand(ROOT / "grids" / f"{name}.yaml", tmp_path)
         runs = {j.hash: j.config for j in plan.train
-                if j.config["defense"] in ("none", "bdr") and j.config["seed"] <= 2 and not j.config["sa_reg"]}
+                if j.config["defense"] in ("none", "bdr") and not j.config["sa_reg"]}
         key = {h: (c["defense"], c["seed"]) for h, c in runs.items()}
         return ({key[h]: {**c, "norm_freeze": None} for h, c in runs.items()},
                 {(key[e.run], e.attack, e.options, str(e.cells)) for e in plan.evaluate
@@ -265,7 +265,7 @@ def test_the_reacher_official_stats_grid_reruns_sac_and_bdr_seeds_1_2_in_the_oth
 
     main_runs, main_evals = cells("results-reacher")
     runs, evals = cells("results-reacher-official-stats")
-    assert len(runs) == 4 and (runs, evals) == (main_runs, main_evals)
+    assert len(runs) == 10 and (runs, evals) == (main_runs, main_evals)
     frames = {j.config["norm_freeze"] for j in expand(ROOT / "grids" / "results-reacher-official-stats.yaml",
                                                       tmp_path).train}
     assert frames == {"never"}
