@@ -221,6 +221,7 @@ def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_p
     ("results-ip-paper-budget-official-stats", "results-ip-paper-budget-official-stats-adaptive", "all"),
     ("results-ip-paper-budget-official-stats-s2", "results-ip-paper-budget-official-stats-s2-adaptive", "all"),
     ("results-ip-paper-budget-official-stats-s3", "results-ip-paper-budget-official-stats-s3-adaptive", "all"),
+    ("results-reacher-official-stats", "results-reacher-official-stats-adaptive", "all"),
 ])
 def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
     main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}
@@ -231,15 +232,16 @@ def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, sha
 SETUP = ("seed", "action_range", "norm_freeze")  # what the grids beside the IP paper-budget one change
 
 
-@pytest.mark.parametrize("grid, setup, denoised", [
-    ("results-ip-paper-budget-s2", (2, "env", "warmup"), True),
-    ("results-ip-paper-budget-s3", (3, "env", "warmup"), True),
-    ("results-ip-paper-budget-unit-actions", (1, "unit", "warmup"), False),
-    ("results-ip-paper-budget-official-stats", (1, "env", "never"), True),
-    ("results-ip-paper-budget-official-stats-s2", (2, "env", "never"), True),
-    ("results-ip-paper-budget-official-stats-s3", (3, "env", "never"), True),
+@pytest.mark.parametrize("grid, setups, denoised", [
+    ("results-ip-paper-budget-s2", {(2, "env", "warmup")}, True),
+    ("results-ip-paper-budget-s3", {(3, "env", "warmup")}, True),
+    ("results-ip-paper-budget-unit-actions", {(1, "unit", "warmup")}, False),
+    ("results-ip-paper-budget-official-stats", {(1, "env", "never")}, True),
+    ("results-ip-paper-budget-official-stats-s2", {(2, "env", "never")}, True),
+    ("results-ip-paper-budget-official-stats-s3", {(3, "env", "never")}, True),
+    ("results-ip-paper-budget-official-stats-s45", {(4, "env", "never"), (5, "env", "never")}, True),
 ])
-def test_a_grid_beside_the_paper_budget_one_changes_only_what_it_says(tmp_path, grid, setup, denoised):
+def test_a_grid_beside_the_paper_budget_one_changes_only_what_it_says(tmp_path, grid, setups, denoised):
     def cells(name: str) -> tuple[set[tuple], set[str], set[tuple[str, ...]], set[tuple[str, ...]]]:
         plan = expand(ROOT / "grids" / f"{name}.yaml", tmp_path)
         runs = {j.hash: j.config for j in plan.train if j.config["defense"] != "vq"}  # VQ: seed 1 only
@@ -250,25 +252,22 @@ def test_a_grid_beside_the_paper_budget_one_changes_only_what_it_says(tmp_path, 
                 {json.dumps({**c, **dict.fromkeys(SETUP)}, sort_keys=True) for c in runs.values()}, own, evals - own)
 
     _, main_configs, main_own, main_denoised = cells("results-ip-paper-budget")
-    assert cells(grid) == ({setup}, main_configs, main_own, main_denoised if denoised else set())
+    assert cells(grid) == (setups, main_configs, main_own, main_denoised if denoised else set())
 
 
-def test_the_reacher_official_stats_grid_reruns_sac_and_bdr_in_the_other_frame(tmp_path):
-    def cells(name: str) -> tuple[dict[tuple, dict], set[tuple]]:
+def test_the_reacher_official_stats_grid_reruns_the_main_grid_in_the_other_frame(tmp_path):
+    def cells(name: str) -> tuple[dict[tuple, dict], set[tuple], set[tuple]]:
         plan = expand(ROOT / "grids" / f"{name}.yaml", tmp_path)
-        runs = {j.hash: j.config for j in plan.train
-                if j.config["defense"] in ("none", "bdr") and not j.config["sa_reg"]}
-        key = {h: (c["defense"], c["seed"]) for h, c in runs.items()}
-        return ({key[h]: {**c, "norm_freeze": None} for h, c in runs.items()},
-                {(key[e.run], e.attack, e.options, str(e.cells)) for e in plan.evaluate
-                 if e.run in key and '"defense"' not in e.options})
+        key = {j.hash: (j.config["defense"], j.config["sa_reg"], j.config["seed"]) for j in plan.train}
+        return ({key[j.hash]: {**j.config, "norm_freeze": None} for j in plan.train},
+                {(key[d.run], d.defense, d.options) for d in plan.denoise},
+                {(key[e.run], e.attack, str({**e.settings, "denoiser": None}), str(e.cells)) for e in plan.evaluate})
 
-    main_runs, main_evals = cells("results-reacher")
-    runs, evals = cells("results-reacher-official-stats")
-    assert len(runs) == 10 and (runs, evals) == (main_runs, main_evals)
     frames = {j.config["norm_freeze"] for j in expand(ROOT / "grids" / "results-reacher-official-stats.yaml",
                                                       tmp_path).train}
-    assert frames == {"never"}
+    runs, denoisers, evals = cells("results-reacher-official-stats")
+    assert frames == {"never"} and len(runs) == 20 and len(denoisers) == 10
+    assert (runs, denoisers, evals) == cells("results-reacher")
 
 
 def test_adaptive_attacks_are_planned_only_for_the_transform_they_search(tmp_path):
