@@ -1,6 +1,8 @@
 """Shared fixtures: small trained InvertedPendulum-v5 agents, trained once per test session.
 
 Set TIRL_TEST_CACHE=DIR to keep them between sessions while developing (CI trains them afresh).
+Under pytest-xdist (`make test` runs two workers) the workers share one directory of them, and a file
+lock per agent makes the first worker that needs it train it while the other waits.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from typing import Callable
 
 import pytest
 import torch
+from filelock import FileLock
 
 from tirl.attacks import AttackContext, Victim
 from tirl.run import RunDir, TrainConfig, agent_state, build_agent, load_agent
@@ -27,22 +30,32 @@ def pendulum_config(defense: str, seed: int = 0) -> TrainConfig:
                        codebook_size=2_000, eval_every=2_500, checkpoint_every=2_500, eval_episodes=10)
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    """Each xdist worker gets one torch thread, so two workers on two cores do not oversubscribe them."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        torch.set_num_threads(1)
+
+
 @pytest.fixture(scope="session")
 def trained_pendulum(tmp_path_factory) -> Callable[[str], Path]:
     """trained_pendulum(defense) -> run directory of an agent trained until it balances."""
-    root = Path(os.environ.get("TIRL_TEST_CACHE") or tmp_path_factory.mktemp("trained"))
+    session_dir = tmp_path_factory.getbasetemp()
+    shared = session_dir.parent if os.environ.get("PYTEST_XDIST_WORKER") else session_dir  # workers' common parent
+    root = Path(os.environ.get("TIRL_TEST_CACHE") or shared / "trained")
+    root.mkdir(parents=True, exist_ok=True)
     done: dict[str, Path] = {}
 
     def get(defense: str = "none") -> Path:
         if defense in done:
             return done[defense]
         path = root / f"ip-{defense}"
-        if not RunDir(path).exists():
-            start(pendulum_config(defense), path, progress=False).train(stop_at_return=LEARNED)
-        else:
-            trainer = resume(path, progress=False)
-            if trainer.best_eval < LEARNED and trainer.step < trainer.config.steps:
-                trainer.train(stop_at_return=LEARNED)
+        with FileLock(f"{path}.lock"):
+            if not RunDir(path).exists():
+                start(pendulum_config(defense), path, progress=False).train(stop_at_return=LEARNED)
+            else:
+                trainer = resume(path, progress=False)
+                if trainer.best_eval < LEARNED and trainer.step < trainer.config.steps:
+                    trainer.train(stop_at_return=LEARNED)
         done[defense] = path
         return path
 
