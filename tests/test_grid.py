@@ -222,6 +222,7 @@ def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_p
     ("results-ip-paper-budget-official-stats-s2", "results-ip-paper-budget-official-stats-s2-adaptive", "all"),
     ("results-ip-paper-budget-official-stats-s3", "results-ip-paper-budget-official-stats-s3-adaptive", "all"),
     ("results-reacher-official-stats", "results-reacher-official-stats-adaptive", "all"),
+    ("results-ip-robust", "results-ip-robust-adaptive", "all"),
 ])
 def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
     main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}
