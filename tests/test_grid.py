@@ -57,7 +57,6 @@ def test_tiny_grid_local_complete_and_rerun_is_a_no_op(local, capsys):
 
 
 def test_tiny_grid_ray_matches_local(local, tmp_path):
-    pytest.importorskip("ray")
     assert grid_run(tmp_path, "ray", "--backend", "ray", "--workers", "2") == 0
     assert result_rows(tmp_path / "ray.db") == result_rows(local)
 
