@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -75,6 +76,34 @@ def test_sb3_load_restores_the_codebook(sac_vq) -> None:
     model, _, _, root = sac_vq
     loaded = SAC.load(root / "model.zip")
     assert torch.equal(actor_transform(loaded.policy).codebook, actor_transform(model.policy).codebook)
+
+
+def test_save_load_learn_keeps_training_the_saved_codebook(sac_vq, tmp_path: Path) -> None:
+    """A loaded model's T is initialised already (its saved flag): the callback must not re-initialise it
+    from the new, empty replay buffer, and k-means keeps stepping the loaded codebook."""
+    model, _, _, root = sac_vq
+    loaded = SAC.load(root / "model.zip", env=vec_env(seed=1))
+    saved = actor_transform(loaded.policy)
+    codebook, counts, steps = saved.codebook.clone(), saved.counts.clone(), int(saved.steps)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no missing-callback warning with the callback
+        loaded.learn(120, callback=CodebookCallback())
+    vq = actor_transform(loaded.policy)
+    assert int(vq.steps) == steps + 120 - loaded.learning_starts  # stepped on, not restarted
+    assert not torch.equal(vq.codebook, codebook)
+    assert bool((vq.counts >= counts).all())  # initialize() would reset every count to 1 (saved: hundreds)
+
+
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+def test_vq_trained_without_the_callback_warns(algo: str, one_thread) -> None:
+    kwargs = {**SMALL, "transform": transform_spec("vq", codebook_size=8)}
+    if algo == "sac":
+        model = SAC(TIRLSACPolicy, vec_env(), learning_starts=20, batch_size=16, policy_kwargs=kwargs)
+    else:
+        model = PPO(TIRLPPOPolicy, vec_env(), n_steps=32, batch_size=16, n_epochs=1, policy_kwargs=kwargs)
+    with pytest.warns(UserWarning, match="without CodebookCallback"):
+        model.learn(40)
+    assert not bool(actor_transform(model.policy).initialized)
 
 
 def test_td3_and_ppo_policies_transform_the_actor_only(one_thread) -> None:

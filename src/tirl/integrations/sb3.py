@@ -17,7 +17,9 @@ mini-batch k-means step (`transform.learn`) per gradient step on a replay batch,
 of each rollout (PPO). By default it also freezes the VecNormalize statistics at that moment, so
 the codebook and BDR bins live in one fixed frame (tirl's `--norm-freeze warmup`). Before the VQ
 codebook is initialised it is all zeros: SAC and TD3 act uniformly at random then (learning_starts),
-and PPO's first rollout acts on a constant input.
+and PPO's first rollout acts on a constant input. Whether the codebook is initialised is the VQ's own
+`initialized` buffer, saved with the policy, so `SAC.load(...)` then `learn(callback=CodebookCallback())`
+keeps training the loaded codebook; a VQ policy trained without the callback warns.
 
 Without VecNormalize the transformation sees raw observations, and BDR bin widths, the codebook
 and attack eps are in raw units. `tirl sb3 import` turns a trained SAC or TD3 model into a tirl run
@@ -26,6 +28,7 @@ directory, so `tirl evaluate` and every attack take it (`tirl.integrations.sb3_i
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +46,7 @@ from stable_baselines3.td3.policies import TD3Policy
 from tirl.envs import make_env
 from tirl.errors import UsageError
 from tirl.presets import preset
-from tirl.transforms import Transform, make_transform
+from tirl.transforms import VQ, Transform, make_transform
 from tirl.transforms.bdr import BDR_MODES
 
 PLUGIN_DEFENSES = ("bdr", "vq")
@@ -94,6 +97,7 @@ class _ActorTransform:
                              "critics must see the untransformed state")
         super().__init__(*args, **kwargs)
         self.transform_kwargs = dict(transform)
+        self.codebook_callback = False  # set by CodebookCallback while it keeps T learning
         shared = build_transform(self.transform_kwargs, get_flattened_obs_dim(self.observation_space))
         for name in self.actor_attributes:
             extractor = TransformExtractor(self.observation_space, shared)
@@ -104,6 +108,14 @@ class _ActorTransform:
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), "transform": self.transform_kwargs}
+
+    def set_training_mode(self, mode: bool) -> None:
+        """SB3 calls this before each gradient phase: warn if a learned codebook is not kept learning."""
+        if mode and not self.codebook_callback and isinstance(actor_transform(self), VQ):
+            warnings.warn("VQ policy trained without CodebookCallback: the codebook stays as it is "
+                          "(all zeros if never initialised); pass callback=CodebookCallback() to learn()",
+                          stacklevel=2)
+        super().set_training_mode(mode)
 
 
 class TIRLSACPolicy(_ActorTransform, SACPolicy):
@@ -135,15 +147,26 @@ def actor_transform(policy: BasePolicy) -> Transform:
 
 
 class CodebookCallback(BaseCallback):
-    """Keeps T learning during `model.learn`: initialize once, then k-means steps on the agent's own batches."""
+    """Keeps T learning during `model.learn`: initialize once (unless T's saved state says it is), then
+    k-means steps on the agent's own batches."""
 
     def __init__(self, batch_size: int | None = None, freeze_normalizer: bool = True, verbose: int = 0):
         super().__init__(verbose)
         self.batch_size, self.freeze_normalizer = batch_size, freeze_normalizer
-        self.initialized = False
 
     def _init_callback(self) -> None:
         self.transform = actor_transform(self.model.policy)
+
+    def _on_training_start(self) -> None:
+        self.model.policy.codebook_callback = True
+
+    def _on_training_end(self) -> None:
+        self.model.policy.codebook_callback = False
+
+    @property
+    def initialized(self) -> bool:
+        """Whether T holds data-dependent state already (VQ's saved flag; BDR has none to set up)."""
+        return bool(getattr(self.transform, "initialized", True))
 
     def _on_step(self) -> bool:
         return True
@@ -154,13 +177,14 @@ class CodebookCallback(BaseCallback):
         else:
             self._on_policy()
 
-    def _start(self, states: np.ndarray) -> None:
-        """Initialise T from standardized states and freeze the normalizer (its frame is now T's)."""
-        self.transform.initialize(torch.as_tensor(states, dtype=torch.float32))
+    def _start(self, states: np.ndarray | None) -> None:
+        """Initialise T from standardized states unless it is already, and freeze the normalizer (its
+        frame is now T's)."""
+        if states is not None:
+            self.transform.initialize(torch.as_tensor(states, dtype=torch.float32))
         vec_normalize = self.model.get_vec_normalize_env()
         if self.freeze_normalizer and vec_normalize is not None:
             vec_normalize.training = False
-        self.initialized = True
 
     def _learn(self, states: torch.Tensor) -> None:
         for key, value in self.transform.learn(states.flatten(1).float()).items():
@@ -171,12 +195,14 @@ class CodebookCallback(BaseCallback):
         if model.num_timesteps <= model.learning_starts:  # SB3 trains only past learning_starts
             return
         vec_normalize = model.get_vec_normalize_env()
+        states = None
         if not self.initialized:
             buffer = model.replay_buffer
             stored = buffer.observations[: buffer.buffer_size if buffer.full else buffer.pos]
             stored = stored.reshape(-1, *buffer.obs_shape)
             states = stored if vec_normalize is None else vec_normalize.normalize_obs(stored)
-            self._start(states.reshape(len(states), -1))
+            states = states.reshape(len(states), -1)
+        self._start(states)
         for _ in range(max(model.gradient_steps, 1)):
             batch = model.replay_buffer.sample(self.batch_size or model.batch_size, env=vec_normalize)
             self._learn(batch.observations)
@@ -184,8 +210,7 @@ class CodebookCallback(BaseCallback):
     def _on_policy(self) -> None:
         buffer = self.model.rollout_buffer  # holds the standardized observations the policy saw
         states = torch.as_tensor(buffer.observations.reshape(-1, int(np.prod(buffer.obs_shape))))
-        if not self.initialized:
-            self._start(states.numpy())
+        self._start(None if self.initialized else states.numpy())
         size = self.batch_size or self.model.batch_size
         for chunk in torch.randperm(len(states)).split(size):
             self._learn(states[chunk])
