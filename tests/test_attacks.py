@@ -8,8 +8,9 @@ from torch.distributions import Normal, kl_divergence
 
 from tirl.agent.sac import SAC
 from tirl.attacks import Attack, BudgetViolation, Victim, make_attack
+from tirl.attacks.pgd import ActionDiff, clean_policy
 from tirl.errors import UsageError
-from tirl.transforms import BDR, Identity
+from tirl.transforms import BDR, VQ, Identity
 
 OBS, ACT = 11, 3  # Hopper's dimensions
 GRADIENT = ("action-diff", "min-q")
@@ -89,15 +90,42 @@ def test_min_q_lowers_q_more_than_random(options: dict) -> None:
     assert (q_attacked < clean).float().mean() > 0.9
 
 
+def vq(k: int = 64) -> VQ:
+    """A VQ with a fixed random codebook at the scale of `states`."""
+    t = VQ(k, OBS)
+    t.codebook.copy_(2 * torch.randn(k, OBS, generator=torch.Generator().manual_seed(7)))
+    return t
+
+
+QUANTIZERS = {"bdr": lambda: BDR(0.5), "vq": vq}
+
+
+@pytest.mark.parametrize("transform", QUANTIZERS)
 @pytest.mark.parametrize("name", GRADIENT)
-def test_gray_and_white_box_differ_on_bdr(name: str) -> None:
+def test_gray_box_is_the_attack_on_the_bare_policy(name: str, transform: str) -> None:
+    """Gray-box never sees T: bit for bit the attack on the same networks without T; white-box differs."""
     s = states(64)
-    gray = make_attack(name, 0.3, seed=0)(victim(BDR(0.5), "gray"), s)
-    white = make_attack(name, 0.3, seed=0)(victim(BDR(0.5), "white"), s)
+    gray = make_attack(name, 0.3, seed=0)(victim(QUANTIZERS[transform](), "gray"), s)
+    bare = make_attack(name, 0.3, seed=0)(victim(None, "white"), s)
+    assert torch.equal(gray, bare)
+    assert torch.equal(gray, make_attack(name, 0.3, seed=0)(victim(None, "gray"), s))
+    white = make_attack(name, 0.3, seed=0)(victim(QUANTIZERS[transform](), "white"), s)
     assert not torch.allclose(gray, white)
-    # without a transformation the two threat models coincide
-    assert torch.equal(make_attack(name, 0.3, seed=0)(victim(None, "gray"), s),
-                       make_attack(name, 0.3, seed=0)(victim(None, "white"), s))
+
+
+@pytest.mark.parametrize("kind", ActionDiff.OBJECTIVES)
+@pytest.mark.parametrize("transform", QUANTIZERS)
+def test_action_diff_reference_follows_the_threat_model(transform: str, kind: str) -> None:
+    """Gray-box compares with pi(s) (its objective is exactly 0 at s~ = s); white-box with pi(T(s))."""
+    s, attack = states(64), ActionDiff(0.3, objective=kind)
+    gray, white = victim(QUANTIZERS[transform](), "gray"), victim(QUANTIZERS[transform](), "white")
+    assert torch.equal(attack.objective(gray, s)(s), torch.zeros(len(s)))
+    assert torch.equal(attack.objective(white, s)(s), torch.zeros(len(s)))
+    for v, policy_input in ((gray, s), (white, white.transform.quantize(s))):
+        mean, log_std = v.actor(policy_input.unsqueeze(0))
+        reference = clean_policy(v, s)
+        assert torch.equal(reference[0], mean[0]) and torch.equal(reference[1], log_std[0])
+    assert not torch.allclose(clean_policy(gray, s)[0], clean_policy(white, s)[0])
 
 
 @pytest.mark.parametrize("name", ["random", *GRADIENT])

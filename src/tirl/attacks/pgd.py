@@ -3,8 +3,9 @@
 Defaults follow the official code: H = 10 steps of size eps/10, uniform random start, sign
 gradient, projection after each step. Stronger settings (more steps, restarts, keep-the-best
 iterate, objectives on the pre-squash mean) are options, so each agent can be reported under the
-strongest setting tried. The clean reference pi(.|s) is what the agent really computes on s (with T);
-the perturbed side goes through `Victim.mean`, so gray/white decides whether gradients cross T.
+strongest setting tried. Both the clean reference and the perturbed side go through `Victim.mean`, so
+the threat model decides, in one place, whether the attacker knows T: white-box compares pi(T(s~)) with
+pi(T(s)) and differentiates through T; gray-box compares pi(s~) with pi(s), so its objective is 0 at s~ = s.
 """
 
 from __future__ import annotations
@@ -102,9 +103,9 @@ class GradientAttack(Attack):
 
 @torch.no_grad()
 def clean_policy(victim: Victim, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pre-squash mean and log-std of pi(.|T(s)): what the agent really computes on the clean state."""
-    mean, log_std = victim.actor(victim.transform(s).unsqueeze(0))
-    return mean[0], log_std[0]
+    """Pre-squash mean and log-std of the policy on the clean state as the attacker models it (`Victim.mean`):
+    pi(.|T(s)) in white-box, pi(.|s) in gray-box, where the attacker does not know T."""
+    return victim.mean(s)
 
 
 def gaussian_kl(mean_p: torch.Tensor, log_std_p: torch.Tensor, mean_q: torch.Tensor,
