@@ -14,7 +14,7 @@ import pytest
 
 from tirl.cli import main
 from tirl.errors import UsageError
-from tirl.experiments.grid import expand, run_grid, status_lines
+from tirl.experiments.grid import expand, parse_seeds, parse_set, run_grid, status_lines
 from tirl.experiments.jobs import run_job
 from tirl.experiments.store import Store
 
@@ -422,3 +422,119 @@ def test_bad_certify_entry_is_exit_2(tmp_path, capsys, certify, named):
     grid.write_text(TINY.read_text() + certify + "\n")
     assert main(["grid", "run", str(grid), "--db", str(tmp_path / "b.db"), "--root", str(tmp_path / "runs")]) == 2
     assert named in capsys.readouterr().err and not (tmp_path / "b.db").exists()
+
+
+def hashes(plan) -> dict[str, set[str]]:
+    """Every job hash of a plan, by kind."""
+    return {kind: {j.hash for j in getattr(plan, kind)} for kind in ("train", "denoise", "evaluate", "certify")}
+
+
+RUNS = "envs: [InvertedPendulum-v5]\ntrain: {steps: 300, warmup_steps: 100}\nevaluate: {attacks: [random], episodes: 2}\n"
+
+
+def write(tmp: Path, name: str, text: str) -> Path:
+    (tmp / name).write_text(text)
+    return tmp / name
+
+
+def test_blocks_take_the_files_keys_as_defaults_sections_merging_key_by_key(tmp_path):
+    blocks = write(tmp_path, "blocks.yaml", RUNS + "defenses: {none: {}}\nseeds: [0]\nblocks:\n"
+                   "  plain: {}\n  more: {defenses: {bdr: {}}, seeds: [1], evaluate: {threats: [white]}}\n")
+    plain = write(tmp_path, "plain.yaml", RUNS + "defenses: {none: {}}\nseeds: [0]\n")
+    more = write(tmp_path, "more.yaml", RUNS.replace("episodes: 2}", "episodes: 2, threats: [white]}")
+                 + "defenses: {bdr: {}}\nseeds: [1]\n")  # defenses and seeds replace; evaluate merges
+    whole = expand(blocks, tmp_path)
+    assert whole.name == "blocks"
+    assert hashes(expand(blocks, tmp_path, only=["plain"])) == hashes(expand(plain, tmp_path))
+    assert hashes(expand(blocks, tmp_path, only=["more"])) == hashes(expand(more, tmp_path))
+    assert {k: len(v) for k, v in hashes(whole).items()} == {"train": 2, "denoise": 0, "evaluate": 4, "certify": 0}
+
+
+def test_seeds_and_set_override_every_block_as_if_written_in_the_file(tmp_path):
+    grid = write(tmp_path, "g.yaml", RUNS + "defenses: {none: {}}\nblocks:\n  a: {seeds: [0]}\n"
+                 "  b: {seeds: [1], defenses: {bdr: {}}, train: {steps: 400}}\n")
+    written = write(tmp_path, "w.yaml", RUNS.replace("steps: 300", "steps: 300, norm_freeze: never")
+                    .replace("episodes: 2", "episodes: 3") + "defenses: {none: {}}\nseeds: [4, 5]\nblocks:\n  a: {}\n"
+                    "  b: {defenses: {bdr: {}}, train: {steps: 400, norm_freeze: never}}\n")
+    sets = [parse_set("train.norm_freeze=never"), parse_set("evaluate.episodes=3")]
+    plan = expand(grid, tmp_path, seeds=parse_seeds("4-5"), sets=sets)
+    assert hashes(plan) == hashes(expand(written, tmp_path))
+    assert sorted((j.config["defense"], j.config["seed"], j.config["steps"]) for j in plan.train) == [
+        ("bdr", 4, 400), ("bdr", 5, 400), ("none", 4, 300), ("none", 5, 300)]
+    assert parse_seeds("1,3,5") == [1, 3, 5] and parse_seeds("1-3,7") == [1, 2, 3, 7]
+    assert parse_set("defenses.bdr.bin_width=[0.1, 0.2]") == (("defenses", "bdr", "bin_width"), [0.1, 0.2])
+
+
+def test_include_runs_the_union_with_the_including_files_keys_over_theirs(tmp_path):
+    (tmp_path / "sub").mkdir()
+    write(tmp_path / "sub", "a.yaml", RUNS + "defenses: {none: {}}\nseeds: [0]\n")
+    write(tmp_path / "sub", "b.yaml", RUNS + "name: bee\ndefenses: {bdr: {}}\nblocks:\n  x: {seeds: [0]}\n  y: {seeds: [1]}\n")
+    top = write(tmp_path, "top.yaml", "name: top\ninclude: [sub/a.yaml, sub/b.yaml]\nevaluate: {episodes: 3}\n")
+    plan = expand(top, tmp_path / "runs")
+    episodes = [parse_set("evaluate.episodes=3")]
+    union = [hashes(expand(tmp_path / "sub" / f, tmp_path, sets=episodes)) for f in ("a.yaml", "b.yaml")]
+    assert hashes(plan) == {k: union[0][k] | union[1][k] for k in union[0]}
+    assert plan.name == "top" and {e.episodes for e in plan.evaluate} == {3}
+    assert {Path(j.run_dir).parent.name for j in plan.train} == {"a", "bee"}  # each block keeps its own name
+    assert hashes(expand(top, tmp_path, only=["b/y"])) == hashes(expand(tmp_path / "sub" / "b.yaml", tmp_path,
+                                                                        sets=episodes, only=["y"]))
+
+
+def test_a_cell_listed_twice_or_in_two_blocks_is_one_job(tmp_path):
+    once = write(tmp_path, "once.yaml", RUNS + "defenses: {bdr: {bin_width: 0.05}}\nseeds: [0]\n")
+    twice = write(tmp_path, "twice.yaml", RUNS + "defenses: {bdr: [{bin_width: 0.05}, {bin_width: [0.05, 0.05]}]}\n"
+                  "seeds: [0, 0]\nblocks:\n  a: {}\n  b: {ensemble: true}\n")
+    plan = expand(twice, tmp_path)
+    assert {k: len(v) for k, v in hashes(plan).items()} == {"train": 1, "denoise": 0, "evaluate": 2, "certify": 0}
+    assert len(plan.jobs) == 3 and hashes(plan) == hashes(expand(once, tmp_path))
+    assert plan.train[0].ensemble  # batched with its seeds since one of its listings asks for it
+
+
+def test_gray_box_cells_are_planned_only_for_attacks_whose_threats_include_gray(tmp_path, monkeypatch):
+    from tirl.attacks import attack_class
+
+    monkeypatch.setattr(attack_class("random"), "threats", ("white",), raising=False)
+    grid = write(tmp_path, "g.yaml", RUNS + "defenses: {none: {}}\nseeds: [0]\n")
+    cells = {j.attack: j.cells for j in expand(grid, tmp_path, sets=[parse_set("evaluate.threats=[gray, white]"),
+                                                                      parse_set("evaluate.eps=[0.1]")]).evaluate}
+    assert cells == {"natural": (("none", 0.0),), "random": (("white", 0.1),)}
+    gray_only = expand(grid, tmp_path, sets=[parse_set("evaluate.threats=[gray]")])
+    assert [j.attack for j in gray_only.evaluate] == ["natural"]
+
+
+BAD_OVERRIDES = [
+    (["--seeds", "x"], "--seeds takes seeds like 4-5"),
+    (["--seeds", "5-3"], "--seeds takes seeds like 4-5"),
+    (["--set", "train.steps"], "--set takes KEY.PATH=VALUE"),
+    (["--set", "trian.steps=5"], "unknown key 'trian'; valid: name, envs"),
+    (["--set", "train.stepz=5"], "unknown key 'stepz' in train; valid: bin_width"),
+    (["--set", "evaluate.eps=[0.1"], "is not a YAML value"),
+    (["--set", "seeds=[]"], "seeds must be a int or a non-empty list"),
+    (["--block", "nope"], "has no block 'nope'; its blocks: tiny"),
+]
+
+
+@pytest.mark.parametrize("extra, named", BAD_OVERRIDES)
+def test_bad_override_is_one_line_exit_2_before_anything_is_written(tmp_path, capsys, extra, named):
+    assert main(["grid", "run", str(TINY), "--db", str(tmp_path / "t.db"), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("tirl: error: ") and named in err, err
+    assert not (tmp_path / "t.db").exists()
+
+
+@pytest.mark.parametrize("files, named", [
+    ({"top.yaml": "include: [top.yaml]\n"}, "include cycle"),
+    ({"top.yaml": "include: [a.yaml]\n", "a.yaml": "include: [top.yaml]\n"}, "include cycle"),
+    ({"top.yaml": "include: [gone.yaml]\n"}, "no grid file"),
+    ({"top.yaml": "include: [a/g.yaml, b/g.yaml]\n", "a/g.yaml": "blocks: {x: {}}\n", "b/g.yaml": "blocks: {x: {}}\n"},
+     "two blocks named 'g/x'"),
+    ({"top.yaml": "blocks: [a, b]\n"}, "blocks must be a non-empty mapping"),
+    ({"top.yaml": RUNS + "defenses: {none: {}}\nseeds: [0]\nblocks: {a: {include: [x.yaml]}}\n"}, "'include'"),
+])
+def test_bad_composition_is_one_line_exit_2(tmp_path, capsys, files, named):
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    assert main(["grid", "status", str(tmp_path / "top.yaml"), "--db", str(tmp_path / "t.db")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and named in err, err

@@ -1,4 +1,5 @@
-"""`tirl grid run|status GRID.yaml`: run an experiment grid (resumable), or show where it stands."""
+"""`tirl grid run|status GRID.yaml [--block NAME] [--seeds 4-5] [--set KEY.PATH=VALUE]`: run an experiment grid
+(resumable), or show where it stands; the options pick blocks of the file and override keys in each."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     actions = p.add_subparsers(dest="action", required=True)
     run = actions.add_parser("run", help="run every job not yet done (re-run to resume after a crash)")
     run.add_argument("grid", type=Path, metavar="GRID.yaml")
+    add_overrides(run)
     run.add_argument("--workers", type=int, default=1, help="jobs at once (processes, or Ray CPUs)")
     run.add_argument("--backend", default="local", help="local (process pool) or ray")
     run.add_argument("--ray-address", help="join this Ray cluster (default: start a local Ray)")
@@ -25,9 +27,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     run.set_defaults(func=cmd_run)
     status = actions.add_parser("status", help="done, running, failed (with the error) and pending jobs")
     status.add_argument("grid", type=Path, metavar="GRID.yaml")
+    add_overrides(status)
     status.add_argument("--db", type=Path, default=DEFAULT_DB)
     status.add_argument("--root", type=Path, default=DEFAULT_ROOT)
     status.set_defaults(func=cmd_status)
+
+
+def add_overrides(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--block", action="append", metavar="NAME",
+                   help="run only this block of the file (repeatable, or NAME,NAME; default: every block)")
+    p.add_argument("--seeds", metavar="SEEDS", help="the seeds in every block, e.g. 4-5 or 1,3,5")
+    p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", dest="sets",
+                   help="set a key in every block, the value read as YAML (repeatable), e.g. train.norm_freeze=never")
+
+
+def plan_of(args: argparse.Namespace):
+    """The grid file expanded with the command line's blocks, seeds and settings."""
+    from tirl.experiments.grid import expand, parse_seeds, parse_set
+
+    only = [name for names in args.block for name in names.split(",")] if args.block else None
+    seeds = parse_seeds(args.seeds) if args.seeds is not None else None
+    return expand(args.grid, args.root, seeds, [parse_set(text) for text in args.sets], only)
 
 
 def log(line: str) -> None:
@@ -37,12 +57,12 @@ def log(line: str) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     from tirl.errors import UsageError
     from tirl.experiments.backends import BACKENDS, make_backend
-    from tirl.experiments.grid import expand, run_grid
+    from tirl.experiments.grid import run_grid
     from tirl.experiments.store import Store
 
     if args.backend not in BACKENDS:
         raise UsageError(f"unknown --backend {args.backend!r}; valid: {', '.join(BACKENDS)}")
-    plan = expand(args.grid, args.root)
+    plan = plan_of(args)
     store = Store(args.db)
     backend = make_backend(args.backend, args.workers, args.ray_address)
     t0 = time.perf_counter()
@@ -56,10 +76,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    from tirl.experiments.grid import expand, status_lines
+    from tirl.experiments.grid import status_lines
     from tirl.experiments.store import Store
 
-    plan = expand(args.grid, args.root)
+    plan = plan_of(args)
     store = Store(args.db) if args.db.exists() else None
     print("\n".join(status_lines(plan, store)))
     return 0

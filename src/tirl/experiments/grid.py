@@ -25,6 +25,15 @@
     threads: 1                        # torch threads per job
     ensemble: false                   # true: a cell's seeds train as one batched ensemble (not VQ, PA-ATLA)
 
+A file composes grids: `blocks:` (name -> a grid's keys) holds several grids, each block taking the file's
+other keys as defaults; `include: [a.yaml, b.yaml]` (paths relative to the file) runs the union of those
+files' blocks, with the including file's keys (but `name`) over theirs. Where two mappings meet, the sections
+train, evaluate and certify merge key by key and every other key (and every value inside a section)
+replaces. A file without `blocks:` or `include:` is one block named after the file; an included file's
+blocks are named FILE/BLOCK (FILE: its stem), unless the file is one plain block, named FILE.
+`tirl grid run GRID --block NAME --seeds 4-5 --set train.norm_freeze=never` picks blocks and overrides
+keys in every block picked (tirl.experiments.grid.expand).
+
 Every training job is identified by the hash of its resolved TrainConfig, so the same cell in two
 grids is one run. A denoiser job fits TIRL-AED or TIRL-VAED to a finished run's replay buffer. An
 evaluation job is (run, test-time denoiser, T spec or none, attack) over every threat x eps cell; the clean
@@ -56,6 +65,8 @@ DEFENSE_PARAMS = {"none": ROBUST_TRAINING, "bdr": ("bin_width", "bdr_mode", *ROB
                   "vq": ("codebook_size", "vq_mode", *ROBUST_TRAINING)}
 TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "denoisers", "test_transforms", "evaluate", "certify",
             "threads", "ensemble")
+FILE_KEYS = ("include", "blocks")  # how a file composes grids; at its top level only
+SECTIONS = ("train", "evaluate", "certify")  # merged key by key where two grids meet; every other key replaces
 CERTIFY_KEYS = ("episodes", "max_steps")
 CERTIFIABLE = ("bdr", "vq")  # the transforms with an exact certificate (tirl.certify)
 DENOISERS = ("aed", "vaed")  # test-time defenses fitted after training (tirl.denoiser)
@@ -78,6 +89,7 @@ class TrainJob:
     run_dir: str
     threads: int = 1
     deps: tuple[str, ...] = ()
+    ensemble: bool = False  # may train batched with its cell's other seeds (`ensemble: true`)
 
     @property
     def label(self) -> str:
@@ -175,7 +187,6 @@ class Plan:
     """A grid expanded: its name, and its jobs in dependency order."""
 
     name: str
-    ensemble: bool = False  # train a cell's seeds together (tirl.seeds) where it can
     train: list[TrainJob] = field(default_factory=list)
     denoise: list[DenoiserJob] = field(default_factory=list)
     evaluate: list[EvalJob] = field(default_factory=list)
@@ -237,15 +248,115 @@ def train_keys() -> list[str]:
     return [f.name for f in dataclasses.fields(TrainConfig) if f.name not in FIXED_TRAIN_KEYS]
 
 
-def expand(path: Path, root: Path) -> Plan:
-    """The grid file at path as jobs; run directories go under root/<grid name>/."""
+def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """over's keys on top of base's: the SECTIONS merge key by key, every other key replaces."""
+    merged = dict(base)
+    for key, value in over.items():
+        both = isinstance(merged.get(key), dict) and isinstance(value, dict)
+        merged[key] = {**merged[key], **value} if key in SECTIONS and both else value
+    return merged
+
+
+def grid_blocks(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, tuple[str, dict[str, Any]]]:
+    """block name -> (where, the block's grid keys) for the file at path: its own blocks over its keys,
+    then its included files' blocks under its keys (but `name`)."""
+    path = Path(path)
+    if path.resolve() in chain:
+        raise UsageError(f"include cycle: {' -> '.join(str(p) for p in (*chain, path.resolve()))}")
     grid = load(path)
-    where = str(path)
-    check_keys(where, grid, TOP_KEYS)
+    check_keys(str(path), grid, TOP_KEYS + FILE_KEYS)
+    keys = {"name": path.stem, **{k: v for k, v in grid.items() if k not in FILE_KEYS}}
+    own = grid.get("blocks")
+    if own is not None and (not isinstance(own, dict) or not own):
+        raise UsageError(f"{path}: blocks must be a non-empty mapping of block name -> grid keys")
+    includes = as_list(f"{path}: include", grid["include"], str) if "include" in grid else []
+    blocks: dict[str, tuple[str, dict[str, Any]]] = {}
+    if own is None and not includes:
+        blocks[path.stem] = (str(path), keys)
+    for name, block in (own or {}).items():
+        check_keys(f"{path}: blocks.{name}", block or {}, TOP_KEYS)
+        blocks[str(name)] = (f"{path}: block {name}", merge(keys, block or {}))
+    overrides = {k: v for k, v in keys.items() if k != "name"}
+    for include in includes:
+        child = path.parent / include
+        inner = grid_blocks(child, (*chain, path.resolve()))
+        plain = len(inner) == 1 and next(iter(inner)) == child.stem and inner[child.stem][0] == str(child)
+        for name, (where, block) in inner.items():
+            qualified = name if plain else f"{child.stem}/{name}"
+            if qualified in blocks:
+                raise UsageError(f"{path}: two blocks named {qualified!r} (include {include}); rename one")
+            blocks[qualified] = (where, merge(block, overrides))
+    return blocks
+
+
+def parse_seeds(text: str) -> list[int]:
+    """`--seeds 4-5`, `1,3,5` or `1-3,7` as the seed list."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            first, _, last = part.strip().partition("-")
+            seeds += range(int(first), int(last or first) + 1)
+    except ValueError:
+        seeds = []
+    if not seeds:
+        raise UsageError(f"--seeds takes seeds like 4-5, 1,3,5 or 1-3,7; got {text!r}")
+    return list(dict.fromkeys(seeds))
+
+
+def parse_set(text: str) -> tuple[tuple[str, ...], Any]:
+    """`--set train.norm_freeze=never` as (key path, YAML-parsed value), its keys checked."""
+    key, sep, value = text.partition("=")
+    path = tuple(key.strip().split("."))
+    if not sep or not all(path):
+        raise UsageError(f"--set takes KEY.PATH=VALUE (e.g. train.norm_freeze=never), got {text!r}")
+    valid = {"train": train_keys(), "evaluate": list(EVAL_KEYS), "certify": list(CERTIFY_KEYS)}
+    if path[0] not in TOP_KEYS:
+        raise UsageError(f"--set {text}: unknown key {path[0]!r}; valid: {', '.join(TOP_KEYS)}")
+    if len(path) > 1 and path[0] in valid and path[1] not in valid[path[0]]:
+        raise UsageError(f"--set {text}: unknown key {path[1]!r} in {path[0]}; valid: {', '.join(valid[path[0]])}")
+    try:
+        return path, yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise UsageError(f"--set {text}: {value!r} is not a YAML value") from None
+
+
+def override(grid: dict[str, Any], sets: list[tuple[tuple[str, ...], Any]]) -> dict[str, Any]:
+    """The block's keys with each (key path, value) set, mappings on the way created or copied."""
+    grid = dict(grid)
+    for path, value in sets:
+        node = grid
+        for i, key in enumerate(path[:-1]):
+            inner = node.get(key)
+            if inner is not None and not isinstance(inner, (dict, bool)):
+                raise UsageError(f"--set {'.'.join(path)}: {'.'.join(path[:i + 1])} is {inner!r}, not a mapping")
+            node[key] = dict(inner) if isinstance(inner, dict) else {}
+            node = node[key]
+        node[path[-1]] = value
+    return grid
+
+
+def expand(path: Path, root: Path, seeds: list[int] | None = None, sets: list[tuple[tuple[str, ...], Any]] = (),
+           only: list[str] | None = None) -> Plan:
+    """The grid file at path as jobs: the blocks named in only (default: all), each with seeds and the
+    (key path, value) sets in place; run directories go under root/<block's grid name>/."""
+    blocks = grid_blocks(Path(path))
+    for name in only or ():
+        if name not in blocks:
+            raise UsageError(f"{path} has no block {name!r}; its blocks: {', '.join(blocks)}")
+    plan = Plan(str(load(path).get("name", Path(path).stem)))
+    changes = ([(("seeds",), seeds)] if seeds is not None else []) + list(sets)
+    for name in only or blocks:
+        where, grid = blocks[name]
+        expand_block(where, override(grid, changes), Path(root), plan)
+    return dedupe(plan)
+
+
+def expand_block(where: str, grid: dict[str, Any], root: Path, plan: Plan) -> None:
+    """One block's jobs, added to plan."""
     for key in ("envs", "defenses", "seeds"):
         if key not in grid:
             raise UsageError(f"{where}: missing key {key!r}")
-    name = grid.get("name", Path(path).stem)
+    check_keys(where, grid, TOP_KEYS)
     envs = as_list(f"{where}: envs", grid["envs"], str)
     for env in envs:
         if env not in PRESETS:
@@ -258,14 +369,15 @@ def expand(path: Path, root: Path) -> Plan:
     denoisers = denoiser_settings(where, grid.get("denoisers") or {})
     specs = test_transform_specs(where, grid.get("test_transforms"))
     certify = certify_settings(where, grid.get("certify"))
-    if not isinstance(grid.get("ensemble", False), bool):
-        raise UsageError(f"{where}: ensemble must be true or false, got {grid['ensemble']!r}")
-    plan = Plan(str(name), ensemble=grid.get("ensemble", False))
+    ensemble = grid.get("ensemble", False)
+    if not isinstance(ensemble, bool):
+        raise UsageError(f"{where}: ensemble must be true or false, got {ensemble!r}")
     cells = list(itertools.product(envs, defense_cells(where, grid["defenses"])))
     for seed in seeds:  # seed-major: a grid stopped early has every method at its first seeds
         for env, (defense, params) in cells:
             job = train_job(where, {**base, **params, "env_id": env, "defense": defense, "seed": seed},
-                            Path(root) / str(name), threads)
+                            root / str(grid["name"]), threads)
+            job.ensemble = ensemble
             plan.train.append(job)
             eps = eps_for(where, settings["eps"], env)
             plan.evaluate += eval_jobs(job, settings, eps, threads)
@@ -279,7 +391,6 @@ def expand(path: Path, root: Path) -> Plan:
                                   job.run_dir, denoiser, canonical(options), threads, (job.hash,))
                 plan.denoise.append(fit)
                 plan.evaluate += eval_jobs(job, settings, eps, threads, fit)
-    return dedupe(plan)
 
 
 def certify_settings(where: str, given: Any) -> dict[str, Any] | None:
@@ -425,10 +536,15 @@ def eval_jobs(run: TrainJob, s: dict[str, Any], eps: list[float], threads: int,
     deps = (run.hash,) if denoiser is None else (run.hash, denoiser.hash)
     transform = denoiser.defense if denoiser else from_spec(spec).name if spec else run.config["defense"]
     cells = {NATURAL: (("none", 0.0),)}
-    cells.update({attack: tuple((t, e) for t in s["threats"] for e in eps) for attack in s["attacks"]
-                  if attack_class(attack).applies_to(transform)})  # codeword on VQ runs only, bin-flip on BDR
+    for attack in s["attacks"]:
+        cls = attack_class(attack)
+        threats = getattr(cls, "threats", THREATS)  # adaptive attacks search through the real T: white-box only
+        if cls.applies_to(transform):  # codeword on VQ runs only, bin-flip on BDR
+            cells[attack] = tuple((t, e) for t in s["threats"] if t in threats for e in eps)
     jobs = []
     for attack, attack_cells in cells.items():
+        if not attack_cells:
+            continue
         h = digest({"run": run.hash, "attack": attack, "cells": attack_cells, "episodes": s["episodes"],
                     "options": options})
         jobs.append(EvalJob(h, run.hash, run.run_dir, attack, attack_cells, s["episodes"], options, threads, deps))
@@ -436,12 +552,22 @@ def eval_jobs(run: TrainJob, s: dict[str, Any], eps: list[float], threads: int,
 
 
 def dedupe(plan: Plan) -> Plan:
-    """Drop repeated jobs (a cell listed twice is one job)."""
-    plan.train = list({j.hash: j for j in plan.train}.values())
-    plan.denoise = list({j.hash: j for j in plan.denoise}.values())
-    plan.evaluate = list({j.hash: j for j in plan.evaluate}.values())
-    plan.certify = list({j.hash: j for j in plan.certify}.values())
+    """Drop repeated jobs (a cell listed twice, or in two blocks, is one job: its first, batched with its
+    seeds if any of its listings asks for it)."""
+    train: dict[str, TrainJob] = {}
+    for job in plan.train:
+        train.setdefault(job.hash, job).ensemble |= job.ensemble
+    plan.train = list(train.values())
+    plan.denoise, plan.evaluate, plan.certify = (first_of(jobs) for jobs in (plan.denoise, plan.evaluate, plan.certify))
     return plan
+
+
+def first_of(jobs: list) -> list:
+    """Each hash's first job, in order."""
+    kept: dict[str, Any] = {}
+    for job in jobs:
+        kept.setdefault(job.hash, job)
+    return list(kept.values())
 
 
 def register(plan: Plan, store: Store) -> None:
@@ -475,7 +601,8 @@ PRIORITY = {EvalJob: 0, CertifyJob: 0, DenoiserJob: 1, TrainJob: 2, TrainGroup: 
 def group_of(job: TrainJob, todo: dict[str, Any]) -> TrainGroup | TrainJob:
     """Take job and its pending ensemble partners out of todo, as one group (or job alone)."""
     key = ensemble_key(job)
-    members = [j for j in todo.values() if isinstance(j, TrainJob) and key is not None and ensemble_key(j) == key]
+    members = [j for j in todo.values()
+               if isinstance(j, TrainJob) and j.ensemble and key is not None and ensemble_key(j) == key]
     for j in members or [job]:
         del todo[j.hash]
     return TrainGroup(tuple(members), job.threads) if len(members) > 1 else job
@@ -502,7 +629,7 @@ def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
                 counts["blocked"] += 1
             elif (all(d in finished for d in job.deps) and retry_at.get(h, 0.0) <= now
                   and len(flying) < backend.workers):
-                job = group_of(job, todo) if plan.ensemble and isinstance(job, TrainJob) else todo.pop(h)
+                job = group_of(job, todo) if isinstance(job, TrainJob) and job.ensemble else todo.pop(h)
                 flying[backend.submit(job, str(store.path))] = job
         if not flying:
             time.sleep(0.5)
