@@ -20,13 +20,15 @@ director's state_dict (policy weights and observation statistics; weights-only l
 Default budget: director_steps = 100,000 environment steps x context.budget (the reference runs 2M),
 8 environments x 256 steps per rollout (the reference's 2048), 10 epochs of minibatch 64, learning
 rate 3e-4 annealed linearly to 0, clip 0.2, no entropy bonus. Measured on InvertedPendulum-v5 with
-2 shared CPU cores: 100k steps in about 3 minutes (about 550 steps/s).
+2 shared CPU cores: 100k steps in about 3 minutes (about 550 steps/s). While a director trains, a
+tqdm bar on stderr counts its steps when stderr is a terminal (TQDM_DISABLE=1: never).
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
 import random
 from dataclasses import dataclass
 from typing import Any, Iterator
@@ -35,9 +37,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from torch import nn
+from tqdm import tqdm
 
 from tirl.attacks.base import Attack, AttackContext, Victim
 from tirl.attacks.pgd import PGDConfig, pgd_maximize
@@ -179,6 +183,23 @@ class Director(nn.Module):
         return self.policy.get_distribution(x).mode()
 
 
+class DirectorProgress(BaseCallback):
+    """A tqdm bar of the director's training steps on stderr: shown on a terminal only, or never with
+    TQDM_DISABLE=1 (tqdm's own switch)."""
+
+    def __init__(self, total: int, desc: str):
+        super().__init__()
+        self.bar = tqdm(total=total, desc=desc, unit="step", dynamic_ncols=True, leave=False,
+                        disable=True if os.environ.get("TQDM_DISABLE") else None)
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+
+
 @contextlib.contextmanager
 def own_rng() -> Iterator[None]:
     """Restore the global random, numpy and torch generators afterwards (SB3 reseeds all three)."""
@@ -203,7 +224,9 @@ def train_director(victim: Victim, context: AttackContext, eps: float, pgd: PGDC
                     use_sde=True, sde_sample_freq=config.sde_sample_freq, policy_kwargs=config.policy_kwargs(),
                     seed=context.seed, device="cpu", verbose=0)
         env.seed(TRAIN_SEED + 1000 * context.seed)  # after PPO's own env.seed(seed): keep off evaluation seeds
-        model.learn(total_timesteps=steps)
+        rollout = config.n_envs * config.n_steps  # PPO learns in whole rollouts
+        model.learn(total_timesteps=steps, callback=DirectorProgress(
+            -(-steps // rollout) * rollout, f"pa-ad director ({victim.threat}-box, eps {eps:g})"))
     env.close()
     state = {f"policy.{k}": v.detach().clone() for k, v in model.policy.state_dict().items()}
     return {**state, "obs_mean": torch.as_tensor(env.obs_rms.mean, dtype=torch.float32),
