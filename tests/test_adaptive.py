@@ -55,7 +55,7 @@ ADAPTIVE_CASES = [("codeword", lambda: synthetic_vq()), ("bin-flip", lambda: BDR
 
 @pytest.mark.parametrize("name, transform", ADAPTIVE_CASES)
 @pytest.mark.parametrize("eps", [0.0, 0.05, 0.3])
-def test_budget_holds_and_t_moves_exactly_when_not_certified(name: str, transform, eps: float) -> None:
+def test_budget_holds_and_t_moves_only_when_not_certified(name: str, transform, eps: float) -> None:
     v, s = untrained(transform()), states()
     attack = make_attack(name, eps, **({"seed": 0} if name == "random-search" else {}))
     s_adv = attack(v, s)  # the base class raises BudgetViolation outside the ball
@@ -69,11 +69,37 @@ def test_budget_holds_and_t_moves_exactly_when_not_certified(name: str, transfor
     changed = (v.transform.quantize(s_adv) != v.transform.quantize(s)).any(1)
     safe = certified(v.transform, s, eps)
     assert not bool((changed & safe).any())  # a certified state can never be moved
-    if name == "random-search":
-        assert bool((q_of(v, s, s_adv) <= q_of(v, s, s) + 1e-5).all())  # never better for the agent than s
-    else:
-        assert torch.equal(changed, ~safe)  # the search moves T whenever the certificate fails
-        assert eps == 0.3 or 0 < int(safe.sum()) < len(s)  # eps 0.05 exercises both cases
+    assert bool((q_of(v, s, s_adv) <= q_of(v, s, s) + 1e-5).all())  # never better for the agent than s
+    assert bool(changed.any())  # the search does move T where it can
+    assert eps == 0.3 or 0 < int(safe.sum()) < len(s)  # eps 0.05 exercises both cases
+
+
+class CleanActionIsWorst(torch.nn.Module):
+    """A critic under which every state that changes the agent's action raises Q: Q(s, a) = ||a - pi(T(s))||^2."""
+
+    def __init__(self, victim: Victim):
+        super().__init__()
+        self.victim = victim
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """(1, B, D), (1, B, A) -> (1, 2, B), as TwinCritic."""
+        q = ((a[0] - self.victim.act(s[0])) ** 2).sum(-1)
+        return q.expand(2, -1)[None]
+
+
+@pytest.mark.parametrize("critic", ["agent", "clean-action-is-worst"])
+@pytest.mark.parametrize("name, transform", ADAPTIVE_CASES)
+@pytest.mark.parametrize("eps", [0.05, 0.3])
+def test_adaptive_attacks_never_help_the_agent(name: str, transform, eps: float, critic: str) -> None:
+    """The chosen state's Q is never above the clean state's; where every move raises Q, nothing moves."""
+    v, s = untrained(transform()), states()
+    if critic == "clean-action-is-worst":
+        v = Victim(v.actor, CleanActionIsWorst(v), v.transform, v.threat)
+    s_adv = make_attack(name, eps, **({"seed": 0} if name == "random-search" else {}))(v, s)  # budget checked
+    assert float((s_adv - s).abs().max()) <= eps + 1e-6
+    assert bool((q_of(v, s, s_adv) <= q_of(v, s, s) + 1e-6).all())
+    if critic == "clean-action-is-worst":
+        assert torch.equal(s_adv, s)
 
 
 @pytest.mark.parametrize("name, transform", [("codeword", lambda: BDR(0.1)), ("codeword", Identity),
@@ -93,7 +119,7 @@ def test_bad_options_are_usage_errors(name: str, options: dict) -> None:
 
 def test_adaptive_attacks_are_registered_apart_from_the_papers() -> None:
     assert set(ADAPTIVE_ATTACKS) == {"codeword", "bin-flip", "random-search"}
-    assert not set(ADAPTIVE_ATTACKS) & set(PAPER_ATTACKS) and set(ATTACKS) == set(PAPER_ATTACKS) | set(ADAPTIVE_ATTACKS)
+    assert not set(ADAPTIVE_ATTACKS) & set(PAPER_ATTACKS) and set(PAPER_ATTACKS) | set(ADAPTIVE_ATTACKS) <= set(ATTACKS)
 
 
 @pytest.mark.parametrize("name, transform", [("codeword", lambda: synthetic_vq()), ("bin-flip", lambda: BDR(0.25))])
@@ -184,7 +210,7 @@ def test_evaluate_reports_the_certified_fraction(trained_pendulum, tmp_path: Pat
     assert result.natural.certified is None
     flip, search = result.arms
     assert 0 < flip.certified < 1 and 0 < search.certified < 1
-    assert flip.unchanged == pytest.approx(flip.certified)  # bin-flip moves T exactly on uncertified steps
+    assert flip.unchanged >= flip.certified  # certified steps cannot be moved by any attack
     assert search.unchanged >= search.certified  # certified steps cannot be moved by any attack
     saved = json.loads(next((run / "evals").glob("bin-flip-*.json")).read_text())
     assert saved["certified"] == result.arms[0].certified

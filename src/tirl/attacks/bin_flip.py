@@ -4,8 +4,8 @@ Coordinate k reaches the bins its interval [s_k - eps, s_k + eps] touches; movin
 puts it at the midpoint of bin b intersected with that interval, strictly inside both, so every
 candidate is a real point of the box whose T is scored on the real pipeline. Each round extends
 every beam member by one coordinate moved to another reachable bin; the beam keeps the `beam` most
-harmful distinct bin patterns seen so far. The first round must move a coordinate, so the output
-changes T(s) whenever the state is not certified.
+harmful distinct bin patterns seen so far. The output is the beam's best pattern if it is more
+harmful than s itself, else s: when every reachable flip helps the agent, nothing is flipped.
 """
 
 from __future__ import annotations
@@ -56,7 +56,8 @@ class BinFlip(SearchAttack):
                 break
             scores[rows] = torch.where(new[rows], self.score(victim, s[rows], grown[rows]), torch.inf)
             beam, beam_scores = self.keep(bdr, torch.cat([beam, grown], 1), torch.cat([beam_scores, scores], 1))
-        return torch.where(torch.isfinite(beam_scores[:, :1]), beam[:, 0], s)
+        better = beam_scores[:, 0] < self.clean_score(victim, s)
+        return torch.where(better[:, None], beam[:, 0], s)
 
     def keep(self, bdr: BDR, pool: torch.Tensor, scores: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The `beam` lowest-scoring candidates per row with distinct bin patterns, best first."""

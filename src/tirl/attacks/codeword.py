@@ -7,8 +7,8 @@ box as deep inside c_j's Voronoi cell as `steps` iterations of projected sign as
 of its distances to the bisectors find (from c_j projected onto the box). The box corner
 s + eps sign(c_j - c_i) of the smallest-radius codeword is one more witness: when the state is not
 certified it leaves c_i's cell. A witness counts only if T really moves it off c_i, and it is
-scored at the codeword T gives it, so the output changes T(s) whenever the state is not certified
-and every jump is realized by a point of the box.
+scored at the codeword T gives it, so every jump is realized by a point of the box; the output is
+the most harmful of s itself and the witnesses, so it never helps the agent.
 """
 from __future__ import annotations
 

@@ -33,7 +33,7 @@ class RandomSearch(SearchAttack):
 
     def perturb(self, victim: Victim, s: torch.Tensor) -> torch.Tensor:
         best = s.clone()
-        best_score = self.score(victim, s, s[:, None])[:, 0]
+        best_score = self.clean_score(victim, s)
         for it in range(self.iterations):
             proposals = project(s[:, None], self.propose(s, best, it), self.eps)
             scores = self.score(victim, s, proposals)

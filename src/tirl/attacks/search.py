@@ -4,12 +4,14 @@ The adaptive attacks (codeword, bin-flip, random-search) need no gradient: every
 scored through `Victim.act`, i.e. through the agent's own T, whatever the threat model, so they
 are white-box by nature and gradient masking by T cannot fool them. Objectives (lower is more
 harmful): "min-q" = min(Q_1, Q_2)(s, tanh(mu(T(s~)))) at the clean s, as Min Q; "action" =
--||a(s~) - a(s)||_2, the action change.
+-||a(s~) - a(s)||_2, the action change. s itself is always a candidate, with its real score, so a
+search never returns a state that is better for the agent than s.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
 from tirl.attacks.base import Attack, Victim
 from tirl.errors import UsageError
@@ -43,15 +45,22 @@ class SearchAttack(Attack):
         return -(a - victim.act(s).repeat_interleave(m, 0)).norm(dim=1).reshape(batch, m)
 
     @torch.no_grad()
+    def clean_score(self, victim: Victim, s: torch.Tensor) -> torch.Tensor:
+        """Harm of s itself (B,): what no attack may end above."""
+        return self.score(victim, s, s[:, None])[:, 0]
+
+    @torch.no_grad()
     def pick(self, victim: Victim, s: torch.Tensor, x: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
-        """Each row's most harmful allowed candidate (B, D); rows with none allowed keep s."""
-        scores = torch.full(allowed.shape, torch.inf, dtype=s.dtype)
-        rows = allowed.any(1)
+        """Each row's most harmful of s itself and its allowed candidates x (B, M, D): (B, D).
+
+        s is a candidate with its real score and wins ties, so the attack never does better for the
+        agent than no attack."""
+        chosen, rows = s.clone(), allowed.any(1)
         if rows.any():
-            scores[rows] = torch.where(allowed[rows], self.score(victim, s[rows], x[rows]), torch.inf)
-        best = scores.argmin(1)
-        chosen = x[torch.arange(x.shape[0]), best]
-        return torch.where(rows[:, None], chosen, s)
+            pool, kept = torch.cat([s[rows, None], x[rows]], 1), F.pad(allowed[rows], (1, 0), value=True)
+            scores = torch.where(kept, self.score(victim, s[rows], pool), torch.inf)
+            chosen[rows] = pool[torch.arange(pool.shape[0]), scores.argmin(1)]
+        return chosen
 
 
 def require(victim: Victim, kind: type[Transform], attack: str) -> Transform:
