@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from tirl.agent.sac import SAC
-from tirl.attacks import ADAPTIVE_ATTACKS, ATTACKS, PAPER_ATTACKS, Victim, make_attack
+from tirl.attacks import ADAPTIVE_ATTACKS, ATTACKS, PAPER_ATTACKS, Victim, attack_class, make_attack
 from tirl.certify import certified
 from tirl.cli import main
 from tirl.envs import make_env
@@ -119,6 +119,8 @@ def test_bad_options_are_usage_errors(name: str, options: dict) -> None:
 
 def test_adaptive_attacks_are_registered_apart_from_the_papers() -> None:
     assert set(ADAPTIVE_ATTACKS) == {"codeword", "bin-flip", "random-search"}
+    assert all(attack_class(name).threats == ("white",) for name in ADAPTIVE_ATTACKS)  # they always score through T
+    assert all(attack_class(name).threats == ("gray", "white") for name in PAPER_ATTACKS)
     assert not set(ADAPTIVE_ATTACKS) & set(PAPER_ATTACKS) and set(PAPER_ATTACKS) | set(ADAPTIVE_ATTACKS) <= set(ATTACKS)
 
 

@@ -99,6 +99,10 @@ class Attack:
 
     name = "attack"
     needs: str | None = None  # the T an adaptive attack searches ("bdr", "vq"); None: it attacks any agent
+    # The threat models the attack has a form for. A gray-box attacker does not know T, so an attack that
+    # always scores its candidates through the agent's real T (the adaptive searches) is white-box only,
+    # and its cells must never be created or reported as gray-box ones.
+    threats: tuple[str, ...] = ("gray", "white")
 
     @classmethod
     def applies_to(cls, transform: str) -> bool:

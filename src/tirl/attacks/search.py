@@ -23,6 +23,8 @@ OBJECTIVES = ("min-q", "action")
 class SearchAttack(Attack):
     """Base of the gradient-free attacks: an objective and batched scoring of candidates."""
 
+    threats = ("white",)  # every candidate is scored through the agent's real T: no gray-box form
+
     def __init__(self, eps: float, objective: str = "min-q"):
         super().__init__(eps)
         if objective not in OBJECTIVES:
