@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 
 import pytest
 import torch
@@ -27,7 +26,7 @@ def test_update_shapes_and_finite_losses(transform, E: int) -> None:
     agent = SAC(5, 2, transform, ensemble=E)
     for _ in range(3):
         metrics = agent.update(*batch(E))
-    assert all(math.isfinite(float(v)) for v in metrics.values())
+    assert all(v.shape == (E,) and torch.isfinite(v).all() for v in metrics.values())  # each member's own
     assert agent.act(torch.randn(E, 7, 5), deterministic=True).shape == (E, 7, 2)
     assert agent.critic(torch.randn(E, 7, 5), torch.randn(E, 7, 2)).shape == (E, 2, 7)
 
@@ -93,11 +92,11 @@ def test_bf16_update_learns_in_fp32_weights_and_keeps_the_transform_exact() -> N
     vq.initialize(torch.randn(64, 5))
     agent = SAC(5, 2, vq, ensemble=2, bf16=True)
     fixed = batch(2)
-    first = float(agent.update(*fixed)["loss/critic"])
+    first = float(agent.update(*fixed)["loss/critic"].sum())
     for _ in range(60):
         metrics = agent.update(*fixed)
     assert all(p.dtype == torch.float32 for p in agent.parameters())
-    assert all(math.isfinite(float(v)) for v in metrics.values()) and float(metrics["loss/critic"]) < first
+    assert all(torch.isfinite(v).all() for v in metrics.values()) and float(metrics["loss/critic"].sum()) < first
     s = torch.randn(2, 9, 5)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         x = agent.policy_input(s)

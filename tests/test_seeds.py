@@ -15,7 +15,7 @@ from tirl import train as training
 from tirl.agent.sac import SACConfig
 from tirl.cli import main
 from tirl.run import RunDir, TrainConfig, load_agent
-from tirl.seeds import SeedEnsemble, member_slice, parse_seeds, resume_seeds, start_seeds
+from tirl.seeds import SeedEnsemble, member_slice, networks, parse_seeds, resume_seeds, start_seeds
 
 SMALL = TrainConfig(env_id=PENDULUM, steps=400, warmup_steps=200, eval_every=300, eval_episodes=1,
                     checkpoint_every=200, replay_size=1000, sac=SACConfig(hidden=(32, 32), batch_size=32))
@@ -26,9 +26,12 @@ def same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+VQ_SMALL = dataclasses.replace(SMALL, defense="vq", codebook_size=32)
+
+
 @pytest.mark.parametrize("config", [SMALL, dataclasses.replace(SMALL, defense="bdr", bin_width=0.1, sa_reg=0.5),
-                                    dataclasses.replace(SMALL, defense="vq", codebook_size=32)],
-                         ids=["sac", "bdr+sa", "vq"])
+                                    VQ_SMALL, dataclasses.replace(VQ_SMALL, vq_mode="official")],
+                         ids=["sac", "bdr+sa", "vq", "vq-official"])
 def test_one_seed_ensemble_is_bitwise_the_plain_trainer(tmp_path: Path, config: TrainConfig) -> None:
     torch.set_num_threads(1)
     plain = training.start(dataclasses.replace(config, seed=4), tmp_path / "plain", progress=False)
@@ -41,30 +44,41 @@ def test_one_seed_ensemble_is_bitwise_the_plain_trainer(tmp_path: Path, config: 
     assert np.array_equal(member.replay.obs, plain.replay.obs)
 
 
-def test_each_seed_starts_as_its_separate_run_and_warms_up_identically(tmp_path: Path) -> None:
-    config = dataclasses.replace(SMALL, steps=200)  # warm-up (uniform actions), then one update at step 200
+@pytest.mark.parametrize("config", [SMALL, dataclasses.replace(SMALL, defense="vq", codebook_size=50_000)],
+                         ids=["sac", "vq-index"])
+def test_each_seed_starts_as_its_separate_run_and_warms_up_identically(tmp_path: Path, config: TrainConfig) -> None:
+    config = dataclasses.replace(config, steps=200)  # warm-up (uniform actions), then one update at step 200
     seeds = [1, 2, 3]
     ensemble = start_seeds(config, seeds, [tmp_path / f"s{s}" for s in seeds], progress=False)
-    initial = {k: v.clone() for k, v in ensemble.agent.state_dict().items()}
+    initial = {k: v.clone() for k, v in networks(ensemble.agent).items()}
     ensemble.train()
     for i, seed in enumerate(seeds):
         alone = training.start(dataclasses.replace(config, seed=seed), tmp_path / f"alone{seed}", progress=False)
-        assert same(member_slice(initial, i, len(seeds), ("transform.",)), alone.agent.state_dict())
+        assert same(member_slice(initial, i, len(seeds)), networks(alone.agent))
         alone.train()
         assert np.array_equal(ensemble.members[i].replay.act, alone.replay.act)  # the seed's own numpy stream
         assert np.array_equal(ensemble.members[i].replay.obs, alone.replay.obs)  # and its own environment
+        # its own transformation: a VQ codebook initialised from its replay, then a k-means step on its batch
+        assert same(ensemble.members[i].agent.transform.state_dict(), alone.agent.transform.state_dict())
     assert not np.array_equal(ensemble.members[0].replay.act, ensemble.members[1].replay.act)
+    if config.defense == "vq":
+        codebooks = [m.agent.transform.codebook for m in ensemble.members]
+        assert not torch.equal(codebooks[0], codebooks[1]) and ensemble.members[0].agent.transform._index is not None
 
 
-def test_cli_seeds_train_resume_together_and_alone(tmp_path: Path, capsys) -> None:
-    base = ["train", "--env", PENDULUM, "--defense", "bdr", "--bin-width", "0.1", "--warmup", "200",
+@pytest.mark.parametrize("defense", [["bdr", "--bin-width", "0.1"], ["vq", "--codebook-size", "32"]],
+                         ids=["bdr", "vq"])
+def test_cli_seeds_train_resume_together_and_alone(tmp_path: Path, capsys, defense: list[str]) -> None:
+    base = ["train", "--env", PENDULUM, "--defense", *defense, "--warmup", "200",
             "--eval-every", "300", "--checkpoint-every", "200", *COMMON]
     assert main([*base, "--seeds", "1-3", "--steps", "400", "--out", str(tmp_path)]) == 0
-    runs = [tmp_path / f"{PENDULUM}-bdr-s{s}" for s in (1, 2, 3)]
+    runs = [tmp_path / f"{PENDULUM}-{defense[0]}-s{s}" for s in (1, 2, 3)]
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert [line["run"] for line in lines] == [str(r) for r in runs] and all(line["steps"] == 400 for line in lines)
     agents = [load_agent(r)[0].actor.state_dict() for r in runs]
     assert not same(agents[0], agents[1]) and [RunDir(r).config().seed for r in runs] == [1, 2, 3]
+    codebooks = [load_agent(r)[0].transform.state_dict().get("codebook") for r in runs]
+    assert defense[0] == "bdr" or not torch.equal(codebooks[0], codebooks[1])  # one codebook per member
     assert main(["train", "--resume", *map(str, runs), "--steps", "500", *COMMON]) == 0
     assert [json.loads(line)["steps"] for line in capsys.readouterr().out.splitlines()] == [500] * 3
     assert main(["train", "--resume", str(runs[1]), "--steps", "600", *COMMON]) == 0  # a member is a normal run
@@ -73,8 +87,10 @@ def test_cli_seeds_train_resume_together_and_alone(tmp_path: Path, capsys) -> No
     assert "different steps" in capsys.readouterr().err
 
 
-def test_members_write_back_their_own_optimizer_state(tmp_path: Path) -> None:
-    config = dataclasses.replace(SMALL, steps=260)
+@pytest.mark.parametrize("config", [SMALL, dataclasses.replace(VQ_SMALL, vq_mode="official")],
+                         ids=["sac", "vq-official"])
+def test_members_write_back_their_own_optimizer_state(tmp_path: Path, config: TrainConfig) -> None:
+    config = dataclasses.replace(config, steps=260)  # official VQ: each codebook is a parameter of the one Adam
     ensemble = start_seeds(config, [5, 6], [tmp_path / "a", tmp_path / "b"], progress=False)
     ensemble.train()
     again = resume_seeds([tmp_path / "a", tmp_path / "b"], progress=False)
@@ -97,7 +113,6 @@ def test_parse_seeds() -> None:
 
 
 @pytest.mark.parametrize("flags, message", [
-    (["--seeds", "1-2", "--defense", "vq"], "--seeds does not support --defense vq"),
     (["--seeds", "1-2", "--pa-atla"], "--seeds does not support --pa-atla"),
     (["--seeds", "x"], "--seeds must look like 1-5"),
     (["--seeds", "1-2", "--precision", "fp16"], "unknown --precision 'fp16'; valid: fp32, bf16"),

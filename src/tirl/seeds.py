@@ -1,15 +1,17 @@
-"""Several seeds of one configuration trained in one process as a batched ensemble (`--seeds 1-5`).
+"""Several runs trained in one process as a batched ensemble (`--seeds 1-5`).
 
-Each seed keeps what makes it a run of its own, in a per-seed `Trainer` (tirl.train): environment,
-replay buffer, normalizer, numpy RNG stream (warm-up actions, replay sampling), bookkeeping, logs and
-run directory. What the seeds share is the arithmetic: one SAC whose weights carry a leading
-ensemble dimension acts for all of them in one batched call and updates them in one fused backward
-pass on a batch stacked from their own replay buffers. Adam is per-element, so one optimizer over
-the stacked weights is E independent optimizers. Each seed starts from the initial weights its
-separate run would have (built under its seed), and every evaluation and checkpoint writes each
-seed's slice back to its Trainer: each run directory is a normal run to evaluate, export or resume
-alone. Not bitwise a separate run for E > 1: the Gaussian noise of all seeds comes from one torch
-generator (with one seed it is bitwise the plain Trainer; tests/test_seeds.py).
+Each member keeps what makes it a run of its own, in a per-run `Trainer` (tirl.train): environment,
+replay buffer, normalizer, transformation (a VQ codebook and its search index are the member's own
+objects, learned on its own batch), numpy RNG stream (warm-up actions, replay sampling),
+bookkeeping, logs and run directory. What the members share is the arithmetic: one SAC whose weights
+carry a leading ensemble dimension acts for all of them in one batched call (each member's T on its
+slice, tirl.transforms.members) and updates them in one fused backward pass on a batch stacked from
+their own replay buffers. Adam is per-element, so one optimizer over the stacked weights is E
+independent optimizers. Each member starts from the initial weights its separate run would have
+(built under its seed), and every evaluation and checkpoint writes the member's slice back to its
+Trainer: each run directory is a normal run to evaluate, export or resume alone. Not bitwise a
+separate run for E > 1: the Gaussian noise of all members comes from one torch generator (with one
+member it is bitwise the plain Trainer; tests/test_seeds.py).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from tirl.agent.sac import SAC
 from tirl.errors import UsageError
 from tirl.run import RunDir, TrainConfig
 from tirl.train import Trainer, resume, start, update
+from tirl.transforms.members import MemberTransforms
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -40,53 +43,79 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def member_slice(state: dict[str, torch.Tensor], i: int, members: int, shared: tuple[str, ...] = ()) -> dict:
+def member_slice(state: dict[str, torch.Tensor], i: int, members: int) -> dict:
     """Member i's part of an ensemble state: rows [i k, (i + 1) k) of every tensor with k E rows."""
     out = {}
     for key, t in state.items():
-        rows = t.shape[0] // members if t.dim() > 0 and not key.startswith(shared) else 0
+        rows = t.shape[0] // members if t.dim() > 0 else 0
         out[key] = t[i * rows:(i + 1) * rows].clone() if rows else t.clone()
     return out
 
 
-def stacked(states: list[dict[str, torch.Tensor]], shared: tuple[str, ...] = ()) -> dict[str, torch.Tensor]:
+def stacked(states: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
     """The ensemble state of members' states: every tensor concatenated on its leading dimension."""
-    return {key: torch.cat([s[key] for s in states]) if t.dim() > 0 and not key.startswith(shared) else t.clone()
-            for key, t in states[0].items()}
+    return {key: torch.cat([s[key] for s in states]) if t.dim() > 0 else t.clone() for key, t in states[0].items()}
 
 
-def optimizer_slice(state: dict[str, Any], i: int, members: int) -> dict[str, Any]:
-    return {"param_groups": state["param_groups"],
-            "state": {k: member_slice(v, i, members) for k, v in state["state"].items()}}
+def networks(agent: SAC) -> dict[str, torch.Tensor]:
+    """The agent's networks and temperature: its state without the transformation's (each member keeps its own)."""
+    return {k: v for k, v in agent.state_dict().items() if not k.startswith("transform.")}
 
 
-def optimizer_stacked(states: list[dict[str, Any]]) -> dict[str, Any]:
-    return {"param_groups": states[0]["param_groups"],
-            "state": {k: stacked([s["state"][k] for s in states]) for k in states[0]["state"]}}
+def load_networks(agent: SAC, state: dict[str, torch.Tensor]) -> None:
+    """Load networks(agent)'s keys, leaving the transformation untouched (a VQ index stays in step)."""
+    result = agent.load_state_dict(state, strict=False)
+    assert not result.unexpected_keys and all(k.startswith("transform.") for k in result.missing_keys), result
 
 
-SHARED = ("transform.",)  # the transformation is one object for all members (BDR: no state)
+def optimizer_slice(state: dict[str, Any], i: int, members: int, nets: int, own: list[int]) -> dict[str, Any]:
+    """Member i's Adam state: its rows of the nets stacked parameters, then its transformation's own ones
+    (own[j]: member j's count, in order after the networks')."""
+    first = nets + sum(own[:i])
+    moments = state["state"]
+    out = {k: member_slice(moments[k], i, members) for k in range(nets) if k in moments}
+    out.update({nets + j: moments[first + j] for j in range(own[i]) if first + j in moments})
+    return {"param_groups": [{**g, "params": list(range(nets + own[i]))} for g in state["param_groups"]],
+            "state": out}
+
+
+def optimizer_stacked(states: list[dict[str, Any]], nets: int) -> dict[str, Any]:
+    """The ensemble's Adam state of members' states: the networks' stacked, the transformations' in turn."""
+    moments = {k: stacked([s["state"][k] for s in states]) for k in range(nets) if k in states[0]["state"]}
+    total = nets
+    for s in states:
+        own = len(s["param_groups"][0]["params"]) - nets
+        moments.update({total + j: s["state"][nets + j] for j in range(own) if nets + j in s["state"]})
+        total += own
+    return {"param_groups": [{**g, "params": list(range(total))} for g in states[0]["param_groups"]],
+            "state": moments}
 
 
 class SeedEnsemble:
-    """E seeds of one config: per-seed Trainers for everything but the networks, one batched SAC."""
+    """E runs, one per-run Trainer each for everything but the networks, one batched SAC for all; each
+    member's transformation (its own object) acts on its slice of the batch."""
 
     def __init__(self, members: list[Trainer]):
         check_members([m.config for m in members])
         self.members = members
         first = members[0]
+        transform = MemberTransforms([m.agent.transform for m in members])
         with torch.random.fork_rng():  # its random init is overwritten; the members' RNG streams stay as they are
-            self.agent = SAC(first.agent.obs_dim, first.agent.act_dim, first.agent.transform, first.config.sac,
+            self.agent = SAC(first.agent.obs_dim, first.agent.act_dim, transform, first.config.sac,
                              ensemble=len(members), bf16=first.agent.bf16)
-        self.agent.load_state_dict(stacked([m.agent.state_dict() for m in members], SHARED))
-        self.agent.optimizer.load_state_dict(optimizer_stacked([m.agent.optimizer.state_dict() for m in members]))
+        self.nets = len(self.agent.optimizer.param_groups[0]["params"]) - len(list(transform.parameters()))
+        self.own = [len(list(m.agent.transform.parameters())) for m in members]
+        load_networks(self.agent, stacked([networks(m.agent) for m in members]))
+        self.agent.optimizer.load_state_dict(
+            optimizer_stacked([m.agent.optimizer.state_dict() for m in members], self.nets))
 
-    def write_back(self) -> None:
-        """Copy each member's slice of the networks and optimizer into its own Trainer's agent."""
-        state, optimizer, e = self.agent.state_dict(), self.agent.optimizer.state_dict(), len(self.members)
+    def write_back(self, which: list[Trainer] | None = None) -> None:
+        """Copy each member's slice of the networks and optimizer into its own Trainer's agent (all, or which)."""
+        state, optimizer, e = networks(self.agent), self.agent.optimizer.state_dict(), len(self.members)
         for i, m in enumerate(self.members):
-            m.agent.load_state_dict(member_slice(state, i, e, SHARED))
-            m.agent.optimizer.load_state_dict(optimizer_slice(optimizer, i, e))
+            if which is None or m in which:
+                load_networks(m.agent, member_slice(state, i, e))
+                m.agent.optimizer.load_state_dict(optimizer_slice(optimizer, i, e, self.nets, self.own))
 
     def explore(self) -> list:
         """Each member's action: its own uniform warm-up draw, then one batched policy sample for all."""
@@ -106,11 +135,11 @@ class SeedEnsemble:
                 for m, action in zip(self.members, self.explore()):
                     m.interact(action)
                 if first.step >= config.warmup_steps:
-                    metrics = update(self.agent, self.members)
-                    for m in self.members:
-                        m.metrics = metrics  # the losses are ensemble means
-                if first.reads_agent():
-                    self.write_back()
+                    for m, metrics in zip(self.members, update(self.agent, self.members)):
+                        m.metrics = metrics
+                reading = [m for m in self.members if m.reads_agent()]
+                if reading:
+                    self.write_back(reading)
                 for m in self.members:
                     m.bookkeep(None)
         finally:
@@ -125,8 +154,6 @@ def check_members(configs: list[TrainConfig]) -> None:
     for c in configs[1:]:
         if dataclasses.replace(c, seed=first.seed) != first:
             raise UsageError("runs trained together as one ensemble must share every setting but the seed")
-    if len(configs) > 1 and first.defense == "vq":
-        raise UsageError("--seeds does not support --defense vq (one codebook per seed); train its seeds apart")
     if len(configs) > 1 and first.atla_steps > 0:
         raise UsageError("--seeds does not support --pa-atla (one adversary per seed); train its seeds apart")
 

@@ -229,7 +229,7 @@ class Trainer:
         return self.agent.act(self.normalize(obs[None]), deterministic=False)[0, 0].numpy()
 
     def update(self) -> dict[str, torch.Tensor]:
-        return update(self.agent, [self])
+        return update(self.agent, [self])[0]
 
     def episode_done(self, ep_return: float) -> None:
         self.episodes += 1
@@ -255,16 +255,18 @@ class Trainer:
         return stop_at_return is not None and mean >= stop_at_return
 
 
-def update(agent: SAC, members: list[Trainer]) -> dict[str, torch.Tensor]:
-    """One SAC update of agent (ensemble member i = members[i]) on a batch from each member's replay."""
-    first, transform = members[0], agent.transform
+def update(agent: SAC, members: list[Trainer]) -> list[dict[str, torch.Tensor]]:
+    """One SAC update of agent (ensemble member i = members[i]) on a batch from each member's replay, and
+    one learning step of each member's own transformation on its slice; each member's metrics."""
+    first = members[0]
     if first.step == first.config.warmup_steps or (first.step == 1 and first.config.warmup_steps == 0):
-        transform.initialize(first.normalize(first.replay.states())[0])
+        for m in members:
+            m.agent.transform.initialize(m.normalize(m.replay.states())[0])
     s, a, r, s2, term = (torch.cat(parts) for parts in zip(*(m.sample() for m in members)))
-    regularizer = None if first.sa is None else first.sa.at(agent.actor, transform, first.step)
+    regularizer = None if first.sa is None else first.sa.at(agent.actor, agent.transform, first.step)
     metrics = agent.update(s, a, r, s2, term, regularizer)
-    metrics.update(transform.learn(s[0]))
-    return metrics
+    return [{**{k: v[i] for k, v in metrics.items()}, **m.agent.transform.learn(x)}
+            for i, (m, x) in enumerate(zip(members, s))]
 
 
 def start(config: TrainConfig, out: Path, progress: bool = True) -> Trainer:

@@ -25,7 +25,7 @@ from tirl.attacks.pgd import PGDConfig, gaussian_kl, pgd_maximize
 from tirl.errors import UsageError
 from tirl.transforms import Transform
 
-Regularizer = Callable[[torch.Tensor], torch.Tensor]  # (E, B, D) states -> scalar loss summed over E
+Regularizer = Callable[[torch.Tensor], torch.Tensor]  # (E, B, D) states -> (E,) each member's loss
 
 
 def perturbed_states(actor: Actor, transform: Transform, s: torch.Tensor, eps: float, steps: int) -> torch.Tensor:
@@ -44,8 +44,8 @@ def perturbed_states(actor: Actor, transform: Transform, s: torch.Tensor, eps: f
 
 
 def sa_loss(actor: Actor, transform: Transform, s: torch.Tensor, s_adv: torch.Tensor) -> torch.Tensor:
-    """KL(pi(.|T(s)) || pi(.|T(s~))), batch mean summed over ensemble members; gradient in both branches."""
-    return gaussian_kl(*actor(transform(s)), *actor(transform(s_adv.detach()))).mean(-1).sum()
+    """KL(pi(.|T(s)) || pi(.|T(s~))), each member's batch mean (E,); gradient in both branches."""
+    return gaussian_kl(*actor(transform(s)), *actor(transform(s_adv.detach()))).mean(-1)
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ class SARegularizer:
     def loss(self, actor: Actor, transform: Transform, s: torch.Tensor, eps: float) -> torch.Tensor:
         """kappa * KL at radius eps; exactly zero (and no PGD) when eps or kappa is 0."""
         if eps == 0 or self.kappa == 0:
-            return s.new_zeros(())
+            return s.new_zeros(s.shape[0])
         return self.kappa * sa_loss(actor, transform, s, perturbed_states(actor, transform, s, eps, self.steps))
 
     def at(self, actor: Actor, transform: Transform, step: int) -> Regularizer:

@@ -63,10 +63,11 @@ class SAC(nn.Module):
     def update(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor,
                terminated: torch.Tensor,
                actor_regularizer: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
-        """One gradient step on a batch of shape (E, B, .); returns detached losses (no sync).
+        """One gradient step on a batch of shape (E, B, .); returns each member's detached losses, (E,) each
+        (no sync).
 
-        actor_regularizer(s), if given, is an extra actor loss on the batch states (summed over
-        members), e.g. the SA regularizer of `tirl.agent.sa`; it joins the same fused backward.
+        actor_regularizer(s), if given, is an extra actor loss per member (E,) on the batch states, e.g. the
+        SA regularizer of `tirl.agent.sa`; it joins the same fused backward.
         """
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
             loss, metrics = self.losses(s, a, r, s2, terminated, actor_regularizer)
@@ -80,34 +81,35 @@ class SAC(nn.Module):
 
     def losses(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor, terminated: torch.Tensor,
                actor_regularizer: Callable[[torch.Tensor], torch.Tensor] | None) -> tuple[torch.Tensor, dict]:
-        """The summed critic, actor, temperature (and regularizer, transformation) losses, and their values."""
+        """The critic, actor, temperature (and regularizer, transformation) losses summed over members, and
+        each member's values."""
         alpha = self.log_alpha.exp().detach()[:, None]
         with torch.no_grad():
             a2, logp2 = self.actor.sample(self.policy_input(s2))
             q_next = self.critic_target(s2, a2).min(dim=1).values - alpha * logp2
             y = r + self.config.gamma * (1.0 - terminated) * q_next
         q = self.critic(s, a)
-        critic_loss = ((q - y[:, None]) ** 2).mean(-1).sum()
+        critic_loss = ((q - y[:, None]) ** 2).mean(-1).sum(-1)
 
         a_pi, logp = self.actor.sample(self.policy_input(s))
         q_pi = self.critic(s, a_pi, detach=True).min(dim=1).values
-        actor_loss = (alpha * logp - q_pi).mean(-1).sum()
-        alpha_loss = -(self.log_alpha[:, None] * (logp.detach() + self.target_entropy)).mean(-1).sum()
+        actor_loss = (alpha * logp - q_pi).mean(-1)
+        alpha_loss = -(self.log_alpha[:, None] * (logp.detach() + self.target_entropy)).mean(-1)
 
-        loss = critic_loss + actor_loss + alpha_loss
+        loss = critic_loss.sum() + actor_loss.sum() + alpha_loss.sum()
         extra = {}
         if actor_regularizer is not None:
             reg_loss = actor_regularizer(s)
-            loss = loss + reg_loss
-            extra["loss/actor_reg"] = reg_loss.detach() / self.ensemble
+            loss = loss + reg_loss.sum()
+            extra["loss/actor_reg"] = reg_loss.detach()
         transform_loss = self.transform.loss(s)
         if transform_loss is not None:
             loss = loss + transform_loss
         return loss, {
-            "loss/critic": critic_loss.detach() / self.ensemble,
-            "loss/actor": actor_loss.detach() / self.ensemble,
-            "loss/alpha": alpha_loss.detach() / self.ensemble,
-            "alpha": alpha.mean(),
-            "q/mean": q.detach().mean(),
+            "loss/critic": critic_loss.detach(),
+            "loss/actor": actor_loss.detach(),
+            "loss/alpha": alpha_loss.detach(),
+            "alpha": alpha[:, 0],
+            "q/mean": q.detach().mean((1, 2)),
             **extra,
         }

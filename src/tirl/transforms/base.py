@@ -25,6 +25,10 @@ class Transform(nn.Module):
     def initialize(self, s: torch.Tensor) -> None:
         """Set up data-dependent state from the states seen so far (no-op by default)."""
 
+    def equivalent(self, other: "Transform") -> bool:
+        """Whether other computes the same T and neither holds state (then ensemble members share one call)."""
+        return other is self
+
 
 class Identity(Transform):
     """T(s) = s: the undefended agent."""
@@ -33,6 +37,9 @@ class Identity(Transform):
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         return s
+
+    def equivalent(self, other: Transform) -> bool:
+        return type(other) is Identity
 
 
 def straight_through(s: torch.Tensor, q: torch.Tensor) -> torch.Tensor:

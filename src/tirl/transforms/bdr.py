@@ -32,5 +32,8 @@ class BDR(Transform):
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         return straight_through(s, self.quantize(s.detach()))
 
+    def equivalent(self, other: Transform) -> bool:
+        return type(other) is BDR and (other.bin_width, other.mode) == (self.bin_width, self.mode)
+
     def extra_repr(self) -> str:
         return f"bin_width={self.bin_width}, mode={self.mode}"
