@@ -6,7 +6,6 @@ import argparse
 import json
 from pathlib import Path
 
-from tirl.errors import UsageError
 from tirl.presets import PRESETS
 
 ALGOS = ("sac", "td3", "ppo")
@@ -36,12 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    try:
-        from tirl.integrations.sb3 import train
-    except ModuleNotFoundError as e:
-        if e.name != "stable_baselines3":
-            raise
-        raise UsageError("tirl sb3 train needs Stable-Baselines3: pip install 'tirl[sb3]'") from None
+    from tirl.integrations.sb3 import train
 
     paths = train(args.algo, args.env, args.defense, args.out, steps=args.steps, bin_width=args.bin_width,
                   codebook_size=args.codebook_size, learning_starts=args.learning_starts, seed=args.seed)
