@@ -11,7 +11,7 @@ import torch
 
 from conftest import PENDULUM
 from tirl.agent.networks import Actor
-from tirl.agent.sa import SARegularizer, perturbed_states
+from tirl.agent.sa import SARegularizer, actor_regularizer, perturbed_states
 from tirl.agent.sac import SAC, SACConfig
 from tirl.attacks.pgd import gaussian_kl
 from tirl.cli import main
@@ -19,6 +19,7 @@ from tirl.run import method_name
 from tirl.run import RunDir, TrainConfig
 from tirl.train import resume
 from tirl.transforms import BDR, Identity
+from tirl.transforms.members import MemberTransforms
 
 
 def small_actor(seed: int = 0) -> Actor:
@@ -29,17 +30,19 @@ def small_actor(seed: int = 0) -> Actor:
 @pytest.mark.parametrize("transform", [Identity(), BDR(0.05)], ids=["none", "bdr"])
 def test_regularizer_zero_at_eps_zero_positive_otherwise(transform) -> None:
     actor, s = small_actor(), torch.randn(1, 64, 4)
-    reg = SARegularizer(kappa=1.0, eps=0.3, start=0, ramp=0)
-    assert reg.loss(actor, transform, s, 0.0).item() == 0.0
-    loss = reg.loss(actor, transform, s, 0.3)
+    reg = SARegularizer(kappa=1.0, eps=0.3, start=10, ramp=0)
+    assert actor_regularizer([reg], actor, transform, 9)(s).item() == 0.0  # radius 0 before the ramp
+    loss = actor_regularizer([reg], actor, transform, 10)(s)
     assert loss.item() > 0 and loss.requires_grad
-    assert SARegularizer(kappa=0.0, eps=0.3, start=0, ramp=0).loss(actor, transform, s, 0.3).item() == 0.0
+    off = SARegularizer(kappa=0.0, eps=0.3, start=0, ramp=0)
+    assert actor_regularizer([off], actor, transform, 10)(s).item() == 0.0
+    assert actor_regularizer([None], actor, transform, 10) is None
 
 
 def test_perturbed_states_stay_in_ball_and_raise_the_kl() -> None:
     actor, s = small_actor(), torch.randn(1, 64, 4)
     torch.manual_seed(1)
-    s_adv = perturbed_states(actor, Identity(), s, 0.3, steps=5)
+    s_adv = perturbed_states(actor, s, [0.3], steps=5)
     assert (s_adv - s).abs().max() <= 0.3 + 1e-6
     with torch.no_grad():
         clean = actor(s)
@@ -50,7 +53,7 @@ def test_perturbed_states_stay_in_ball_and_raise_the_kl() -> None:
 
 def perturbed_kl(agent: SAC, s: torch.Tensor, eps: float) -> float:
     torch.manual_seed(7)
-    s_adv = perturbed_states(agent.actor, agent.transform, s, eps, steps=10)
+    s_adv = perturbed_states(lambda x: agent.actor(agent.transform(x)), s, [eps], steps=10)
     with torch.no_grad():
         return float(gaussian_kl(*agent.actor(s), *agent.actor(s_adv)).mean())
 
@@ -66,9 +69,28 @@ def test_regularizer_makes_the_policy_smoother_than_kappa_zero() -> None:
         agent = SAC(4, 1, Identity(), SACConfig(hidden=(32, 32), lr=3e-3))
         reg = SARegularizer(kappa=kappa, eps=1.0, start=0, ramp=0)
         for step in range(60):
-            agent.update(*batch, reg.at(agent.actor, agent.transform, step))
+            agent.update(*batch, actor_regularizer([reg], agent.actor, agent.transform, step))
         kls[kappa] = perturbed_kl(agent, batch[0], 1.0)
     assert kls[5.0] < 0.25 * kls[0.0], kls  # measured: about 30x smaller
+
+
+def test_ensemble_members_have_their_own_sa_terms() -> None:
+    """Members [SA kappa 1 eps 0.3, no SA, SA kappa 2 eps 0.1 on BDR]: the SA members' terms are exactly those
+    of the two-member ensemble of them, the member without SA gets exactly 0 and no gradient from it."""
+    torch.manual_seed(0)
+    three = Actor(3, 4, 2, (32, 32))
+    pair = Actor(2, 4, 2, (32, 32))
+    pair.load_state_dict({k: v[[0, 2]] for k, v in three.state_dict().items()})
+    regs = [SARegularizer(1.0, 0.3, 0, 0), None, SARegularizer(2.0, 0.1, 0, 0)]
+    transforms = [Identity(), Identity(), BDR(0.05)]
+    s = torch.randn(3, 64, 4)
+    torch.manual_seed(1)
+    loss = actor_regularizer(regs, three, MemberTransforms(transforms), 5)(s)
+    torch.manual_seed(1)
+    expected = actor_regularizer([regs[0], regs[2]], pair, MemberTransforms([transforms[0], transforms[2]]), 5)(s[[0, 2]])
+    assert loss[1].item() == 0.0 and torch.equal(loss[[0, 2]], expected) and (expected > 0).all()
+    loss.sum().backward()
+    assert all(p.grad[1].abs().max() == 0 and p.grad[0].abs().max() > 0 for p in three.parameters())
 
 
 def test_ramp_schedule() -> None:

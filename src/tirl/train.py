@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from tirl.agent import atla
 from tirl.agent.replay import ReplayBuffer
-from tirl.agent.sa import SARegularizer, validate_settings
+from tirl.agent.sa import SARegularizer, actor_regularizer, validate_settings
 from tirl.agent.sac import SAC
 from tirl.envs import make_env
 from tirl.errors import NonFiniteObservation, UsageError
@@ -263,10 +263,10 @@ def update(agent: SAC, members: list[Trainer]) -> list[dict[str, torch.Tensor]]:
         for m in members:
             m.agent.transform.initialize(m.normalize(m.replay.states())[0])
     s, a, r, s2, term = (torch.cat(parts) for parts in zip(*(m.sample() for m in members)))
-    regularizer = None if first.sa is None else first.sa.at(agent.actor, agent.transform, first.step)
+    regularizer = actor_regularizer([m.sa for m in members], agent.actor, agent.transform, first.step)
     metrics = agent.update(s, a, r, s2, term, regularizer)
-    return [{**{k: v[i] for k, v in metrics.items()}, **m.agent.transform.learn(x)}
-            for i, (m, x) in enumerate(zip(members, s))]
+    return [{**{k: v[i] for k, v in metrics.items() if m.sa is not None or k != "loss/actor_reg"},
+             **m.agent.transform.learn(x)} for i, (m, x) in enumerate(zip(members, s))]
 
 
 def start(config: TrainConfig, out: Path, progress: bool = True) -> Trainer:

@@ -12,7 +12,8 @@ LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
 
 class EnsembleLinear(nn.Module):
-    """E independent linear layers: (E, B, in) -> (E, B, out), initialised like nn.Linear."""
+    """E independent linear layers: (E, B, in) -> (E, B, out), initialised like nn.Linear; `members` (indices)
+    runs only those members' layers on an (E', B, in) batch."""
 
     def __init__(self, ensemble: int, in_features: int, out_features: int):
         super().__init__()
@@ -20,8 +21,10 @@ class EnsembleLinear(nn.Module):
         self.weight = nn.Parameter(torch.empty(ensemble, in_features, out_features).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.empty(ensemble, 1, out_features).uniform_(-bound, bound))
 
-    def forward(self, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, detach: bool = False, members: torch.Tensor | None = None) -> torch.Tensor:
         w, b = (self.weight.detach(), self.bias.detach()) if detach else (self.weight, self.bias)
+        if members is not None:
+            w, b = w[members], b[members]
         return torch.baddbmm(b, x, w)
 
 
@@ -33,10 +36,10 @@ class EnsembleMLP(nn.Module):
         sizes = (in_features, *hidden, out_features)
         self.layers = nn.ModuleList(EnsembleLinear(ensemble, a, b) for a, b in zip(sizes[:-1], sizes[1:]))
 
-    def forward(self, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, detach: bool = False, members: torch.Tensor | None = None) -> torch.Tensor:
         for layer in self.layers[:-1]:
-            x = torch.relu(layer(x, detach))
-        return self.layers[-1](x, detach)
+            x = torch.relu(layer(x, detach, members))
+        return self.layers[-1](x, detach, members)
 
 
 class Actor(nn.Module):
@@ -47,8 +50,9 @@ class Actor(nn.Module):
         self.act_dim = act_dim
         self.net = EnsembleMLP(ensemble, obs_dim, 2 * act_dim, hidden)
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, log_std = self.net(x).float().split(self.act_dim, dim=-1)  # fp32 even under bf16 autocast
+    def forward(self, x: torch.Tensor, members: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pre-squash mean and log-std; `members`: only those members' policies, on their (E', B, D) slices."""
+        mean, log_std = self.net(x, members=members).float().split(self.act_dim, dim=-1)  # fp32 under bf16 autocast
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def sample(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

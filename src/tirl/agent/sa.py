@@ -8,7 +8,8 @@ and the clean pi(.|T(s)). The perturbation is applied before T and PGD different
 straight-through (white-box training). The radius grows linearly from 0 at the end of warm-up to
 eps over `ramp` steps. SA-DDPG's defaults ramp over a quarter of training (our default) starting
 at half of it, with 5 SGLD steps; its default regularizer is the squared action change, where SA-PPO
-and this module use the KL.
+and this module use the KL. In a batched ensemble (tirl.seeds) each member has its own kappa,
+radius and ramp, or no regularizer.
 """
 
 from __future__ import annotations
@@ -24,28 +25,33 @@ from tirl.attacks.base import check_budget
 from tirl.attacks.pgd import PGDConfig, gaussian_kl, pgd_maximize
 from tirl.errors import UsageError
 from tirl.transforms import Transform
+from tirl.transforms.members import MemberTransforms
 
 Regularizer = Callable[[torch.Tensor], torch.Tensor]  # (E, B, D) states -> (E,) each member's loss
+Policy = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]  # (E, B, D) states -> pi(.|T(s)): mean, log-std
 
 
-def perturbed_states(actor: Actor, transform: Transform, s: torch.Tensor, eps: float, steps: int) -> torch.Tensor:
-    """s~ = argmax over the eps-ball of KL(pi(.|T(s)) || pi(.|T(s~))), per state; s is (E, B, D)."""
+def perturbed_states(policy: Policy, s: torch.Tensor, eps: list[float], steps: int) -> torch.Tensor:
+    """s~ = argmax over the eps-ball of KL(pi(.|T(s)) || pi(.|T(s~))), per state; s is (E, B, D), member i's
+    ball of radius eps[i]."""
     shape = s.shape
     with torch.no_grad():
-        mean, log_std = actor(transform(s))
+        mean, log_std = policy(s)
 
     def kl(x: torch.Tensor) -> torch.Tensor:
-        return gaussian_kl(mean, log_std, *actor(transform(x.reshape(shape)))).reshape(-1)
+        return gaussian_kl(mean, log_std, *policy(x.reshape(shape))).reshape(-1)
 
     flat = s.detach().reshape(-1, shape[-1])
-    s_adv = pgd_maximize(kl, flat, eps, PGDConfig(steps=steps))
-    check_budget(flat, s_adv, eps)
-    return s_adv.reshape(shape)
+    radius = eps[0] if len(set(eps)) == 1 else torch.tensor(eps).repeat_interleave(shape[1])[:, None]
+    s_adv = pgd_maximize(kl, flat, radius, PGDConfig(steps=steps)).reshape(shape)
+    for x, x_adv, e in zip(s.detach(), s_adv, eps):
+        check_budget(x, x_adv, e)
+    return s_adv
 
 
-def sa_loss(actor: Actor, transform: Transform, s: torch.Tensor, s_adv: torch.Tensor) -> torch.Tensor:
+def sa_loss(policy: Policy, s: torch.Tensor, s_adv: torch.Tensor) -> torch.Tensor:
     """KL(pi(.|T(s)) || pi(.|T(s~))), each member's batch mean (E,); gradient in both branches."""
-    return gaussian_kl(*actor(transform(s)), *actor(transform(s_adv.detach()))).mean(-1)
+    return gaussian_kl(*policy(s), *policy(s_adv.detach())).mean(-1)
 
 
 @dataclass(frozen=True)
@@ -66,16 +72,32 @@ class SARegularizer:
             return self.eps
         return self.eps * min((step - self.start) / self.ramp, 1.0)
 
-    def loss(self, actor: Actor, transform: Transform, s: torch.Tensor, eps: float) -> torch.Tensor:
-        """kappa * KL at radius eps; exactly zero (and no PGD) when eps or kappa is 0."""
-        if eps == 0 or self.kappa == 0:
-            return s.new_zeros(s.shape[0])
-        return self.kappa * sa_loss(actor, transform, s, perturbed_states(actor, transform, s, eps, self.steps))
 
-    def at(self, actor: Actor, transform: Transform, step: int) -> Regularizer:
-        """The actor regularizer for one update at this training step."""
-        eps = self.eps_at(step)
-        return lambda s: self.loss(actor, transform, s, eps)
+def actor_regularizer(members: list[SARegularizer | None], actor: Actor, transform: Transform | MemberTransforms,
+                      step: int) -> Regularizer | None:
+    """The actor regularizer of one update at this training step for E ensemble members, member i with its
+    own kappa and radius (None: no SA); None when no member has one. PGD (the members' shared number of
+    steps) runs on the members whose term is on at this step only; the others' loss is exactly zero (no
+    PGD at all when none is on)."""
+    if all(r is None for r in members):
+        return None
+    on = [i for i, r in enumerate(members) if r is not None and r.kappa > 0 and r.eps_at(step) > 0]
+    if not on:
+        return lambda s: s.new_zeros(s.shape[0])
+    eps, kappa = [members[i].eps_at(step) for i in on], [members[i].kappa for i in on]
+    weight = kappa[0] if len(set(kappa)) == 1 else torch.tensor(kappa)
+    if len(on) == len(members):
+        policy: Policy = lambda x: actor(transform(x))  # noqa: E731
+        return lambda s: weight * sa_loss(policy, s, perturbed_states(policy, s, eps, members[on[0]].steps))
+    index, part = torch.tensor(on), transform.subset(on)
+    policy = lambda x: actor(part(x), members=index)  # noqa: E731
+
+    def regularizer(s: torch.Tensor) -> torch.Tensor:
+        x = s[index]
+        terms = weight * sa_loss(policy, x, perturbed_states(policy, x, eps, members[on[0]].steps))
+        return s.new_zeros(s.shape[0]).index_add(0, index, terms)
+
+    return regularizer
 
 
 def validate_settings(kappa: float, eps: float | None, steps: int, ramp: int | None) -> None:
