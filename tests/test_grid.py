@@ -1,10 +1,14 @@
-"""Experiment grids end to end: the tiny grid on the local and Ray backends, SIGKILL and resume, bad files."""
+"""Experiment grids end to end: the tiny grid on the local and Ray backends, SIGKILL and resume, bad files; blocks,
+include and overrides; the committed grids against the jobs of the 43 files they replaced and the results database."""
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import shlex
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -12,9 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from tirl.cli import main
+from tirl.cli import build_parser, main
+from tirl.commands.grid import plan_of
 from tirl.errors import UsageError
-from tirl.experiments.grid import expand, parse_seeds, parse_set, run_grid, status_lines
+from tirl.experiments.grid import expand, grid_blocks, parse_seeds, parse_set, run_grid, status_lines
 from tirl.experiments.jobs import run_job
 from tirl.experiments.store import Store
 
@@ -29,9 +34,28 @@ def grid_run(tmp: Path, name: str, *extra: str) -> int:
     return main(["grid", "run", str(TINY), "--db", str(tmp / f"{name}.db"), "--root", str(tmp / name), *extra])
 
 
+def hashes(plan) -> dict[str, set[str]]:
+    """Every job hash of a plan, by kind."""
+    return {kind: {j.hash for j in getattr(plan, kind)} for kind in ("train", "denoise", "evaluate", "certify")}
+
+
 def result_rows(db: Path) -> list[tuple]:
     return [(r["run"], r["attack"], r["threat"], r["eps"], r["episodes"], tuple(r["returns"]), r["action_diff"])
             for r in Store(db).evaluations()]
+
+
+def wait_for(condition, what: str, limit_s: float = 600.0) -> None:
+    """Poll until condition() holds; fail naming what never happened within a limit no loaded machine reaches."""
+    deadline = time.monotonic() + limit_s
+    while not condition():
+        assert time.monotonic() < deadline, f"{what}: not within {limit_s:.0f} s"
+        time.sleep(0.05)
+
+
+def overlapped(rows: list[dict]) -> bool:
+    """Whether two jobs of different processes were at work at the same time (finish - wall time to finish)."""
+    spans = [(r["owner"], r["updated"] - r["wall_s"], r["updated"]) for r in rows]
+    return any(a[0] != b[0] and a[1] < b[2] and b[1] < a[2] for a in spans for b in spans)
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +71,7 @@ def test_tiny_grid_local_complete_and_rerun_is_a_no_op(local, capsys):
     runs = store.runs()
     assert len(runs) == 4 and {r["status"] for r in runs} == {"done"}
     assert all(r["steps"] == 200 and r["steps_per_s"] > 0 and Path(r["checkpoint"]).is_dir() for r in runs)
+    assert overlapped(runs)  # the two workers trained at once, writing to one database
     rows = store.evaluations()
     assert len(rows) == CELLS and all(len(r["returns"]) == 2 for r in rows)
     before = [(r["id"], r["updated"]) for r in rows]
@@ -54,6 +79,24 @@ def test_tiny_grid_local_complete_and_rerun_is_a_no_op(local, capsys):
     assert grid_run(local.parent, "local") == 0
     assert "16 jobs: 0 run, 16 already done, 0 failed" in capsys.readouterr().out
     assert [(r["id"], r["updated"]) for r in Store(local).evaluations()] == before
+
+
+def test_a_superset_grid_into_the_same_database_skips_the_shared_jobs_and_keeps_their_rows(local, tmp_path, capsys):
+    db = tmp_path / "superset.db"
+    with sqlite3.connect(local) as source, sqlite3.connect(db) as copy:
+        source.backup(copy)
+    superset = write(tmp_path, "superset.yaml", f"name: superset\ninclude: [{TINY}]\n"
+                     "evaluate: {attacks: [random, action-diff, min-q]}\n")  # tiny's jobs and 4 Min Q ones
+    shared = hashes(expand(TINY, tmp_path))
+    assert all(shared[k] <= hashes(expand(superset, tmp_path))[k] for k in shared)
+    before = {r["id"]: r for r in Store(db).evaluations()}
+    runs = Store(db).runs()
+    capsys.readouterr()
+    assert main(["grid", "run", str(superset), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
+    assert "grid superset: 20 jobs: 4 run, 16 already done, 0 failed" in capsys.readouterr().out
+    after = {r["id"]: r for r in Store(db).evaluations()}
+    assert {i: after[i] for i in before} == before and Store(db).runs() == runs
+    assert sorted(r["attack"] for i, r in after.items() if i not in before) == ["min-q"] * 4
 
 
 def test_tiny_grid_ray_matches_local(local, tmp_path):
@@ -68,21 +111,20 @@ def test_sigkill_mid_grid_then_rerun_completes_without_duplicates(tmp_path):
     runner = subprocess.Popen([*TIRL, "grid", "run", str(grid), "--db", str(db), "--root", str(tmp_path / "kill"),
                                "--workers", "2"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
-    deadline = time.time() + 120
-    while not list((tmp_path / "kill").glob("*/*/checkpoints/latest.json")) and time.time() < deadline:
-        time.sleep(0.02)
+    store = Store(db)
+
+    def running() -> set[str]:
+        assert runner.poll() is None, "the grid finished before it could be killed mid-run"
+        return {r["owner"] for r in store.runs() if r["status"] == "running"} if db.exists() else set()
+
+    wait_for(lambda: len(running()) == 2, "two workers training at once")
+    wait_for(lambda: list((tmp_path / "kill").glob("*/*/checkpoints/latest.json")), "a first checkpoint")
     runner.send_signal(signal.SIGKILL)  # mid-way: the first run has a checkpoint, nothing is evaluated yet
     runner.wait()
-    store = Store(db)
     assert any(r["status"] == "running" for r in store.runs())
     assert len(store.evaluations()) < CELLS
-    plan, stale = expand(grid, tmp_path / "kill"), False
-    for _ in range(100):  # the orphaned worker notices its parent is gone and exits
-        stale = any("running (stale" in line for line in status_lines(plan, store))
-        if stale:
-            break
-        time.sleep(0.1)
-    assert stale
+    plan = expand(grid, tmp_path / "kill")  # the orphaned workers notice their parent is gone and exit:
+    wait_for(lambda: any("running (stale" in line for line in status_lines(plan, store)), "a stale claim")
     assert main(["grid", "run", str(grid), "--db", str(db), "--root", str(tmp_path / "kill"), "--workers", "2"]) == 0
     runs = store.runs()
     assert {r["status"] for r in runs} == {"done"} and all(r["steps"] == 800 for r in runs)
@@ -176,19 +218,23 @@ def test_unknown_backend_is_exit_2_before_anything_is_written(tmp_path, capsys):
     assert not (tmp_path / "t.db").exists()
 
 
+GRIDS = ROOT / "grids"
+IP, REACHER, HOPPER = (GRIDS / "results" / f"{name}.yaml" for name in ("inverted-pendulum", "reacher", "hopper"))
+
+
 def test_shipped_grids_expand_and_share_cells(tmp_path):
-    plans = {name: expand(ROOT / "grids" / f"{name}.yaml", tmp_path) for name in
-             ("paper-main", "ablation-bw-hopper", "ablation-k-reacher", "tiny")}
-    assert len(plans["paper-main"].train) == 5 * 3 * 5  # envs x (SAC, BDR, VQ) x seeds
-    assert len(plans["ablation-bw-hopper"].train) == (1 + 5) * 3
-    assert len(plans["ablation-k-reacher"].train) == (1 + 5) * 3
-    main_runs = {j.hash for j in plans["paper-main"].train}
-    for name in ("ablation-bw-hopper", "ablation-k-reacher"):  # the preset bW / K and SAC runs are the main grid's
+    plans = {name: expand(GRIDS / "paper" / f"{name}.yaml", tmp_path) for name in
+             ("tables-2-3", "ablation-bw", "ablation-k")}
+    assert len(plans["tables-2-3"].train) == 5 * 3 * 5  # envs x (SAC, BDR, VQ) x seeds
+    assert len(plans["ablation-bw"].train) == (1 + 5) * 3
+    assert len(plans["ablation-k"].train) == (1 + 5) * 3
+    main_runs = {j.hash for j in plans["tables-2-3"].train}
+    for name in ("ablation-bw", "ablation-k"):  # the preset bW / K and SAC runs are the main grid's
         assert len(main_runs & {j.hash for j in plans[name].train}) == 2 * 3
 
 
-def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_path):
-    plan = expand(ROOT / "grids" / "results-reduced.yaml", tmp_path)
+def test_the_larger_tasks_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_path):
+    plan = expand(GRIDS / "results" / "larger-tasks.yaml", tmp_path)
     env_of = {j.hash: j.config["env_id"] for j in plan.train}
     assert sorted((j.config["env_id"], j.config["defense"]) for j in plan.train) == sorted(
         (env, d) for env in ("Walker2d-v5", "HalfCheetah-v5", "Ant-v5") for d in ("none", "bdr", "vq"))
@@ -196,87 +242,77 @@ def test_the_reduced_grid_plans_the_three_larger_tasks_at_their_preset_eps(tmp_p
         ("Walker2d-v5", 0.05), ("HalfCheetah-v5", 0.15), ("Ant-v5", 0.15)}
 
 
-
-@pytest.mark.parametrize("main_grid, extra, shared_runs", [
-    ("results-ip", "results-ip-adaptive", "all"),
-    ("results-ip", "results-ip-pgd50", 15),                    # SAC, BDR, VQ x 5 seeds
-    ("results-reacher", "results-reacher-adaptive", "all"),
-    ("results-reacher", "results-reacher-ablation", 3),        # SAC, bW 0.4, K 1e4 at seed 1
-    ("results-hopper", "results-hopper-adaptive", "all"),
-    ("results-hopper", "results-hopper-ablation", 2),          # SAC, bW 0.15 at seed 1
-    ("results-reacher", "results-reacher-pgd50", 15),          # SAC, BDR, VQ x 5 seeds
-    ("results-hopper", "results-hopper-pgd50", 6),             # SAC, BDR, VQ x 2 seeds
-    ("results-hopper", "results-hopper-full-budget", 6),
-    ("results-reacher", "results-reacher-full-budget", 12),   # SAC, BDR, VQ x seeds 1, 2, 4, 5
-    ("results-reacher", "results-reacher-full-budget-s45", 8),  # SAC, SA, BDR, VQ x seeds 4-5
-    ("results-ip", "results-ip-full-budget", 6),
-    ("results-reacher-paper-budget", "results-reacher-paper-budget-adaptive", "all"),
-    ("results-reacher-paper-budget", "results-reacher-paper-budget-pgd50", "all"),
-    ("results-ip-paper-budget", "results-ip-paper-budget-adaptive", "all"),
-    ("results-ip-paper-budget", "results-ip-paper-budget-pgd50", "all"),
-    ("results-ip-paper-budget", "results-ip-paper-budget-official-eval", 2),  # SAC, BDR
-    ("results-ip-paper-budget", "results-ip-paper-budget-denoisers", 1),  # SAC
-    ("results-ip-paper-budget", "results-ip-paper-budget-denoisers-official", 1),
-    ("results-ip-paper-budget-official-stats", "results-ip-paper-budget-official-stats-adaptive", "all"),
-    ("results-ip-paper-budget-official-stats-s2", "results-ip-paper-budget-official-stats-s2-adaptive", "all"),
-    ("results-ip-paper-budget-official-stats-s3", "results-ip-paper-budget-official-stats-s3-adaptive", "all"),
-    ("results-reacher-official-stats", "results-reacher-official-stats-adaptive", "all"),
-    ("results-ip-robust", "results-ip-robust-adaptive", "all"),
+@pytest.mark.parametrize("grid, table, beside, shared", [
+    (IP, "main", "adaptive", "all"), (IP, "main", "pgd50", "all"), (IP, "main", "full-budget", "all"),
+    (IP, "robust", "robust-adaptive", "all"), (IP, "paper-budget", "paper-budget-adaptive", "all"),
+    (IP, "paper-budget", "paper-budget-pgd50", "all"), (IP, "paper-budget", "official-eval", "all"),
+    (IP, "paper-budget", "denoisers-half-clean", "all"), (IP, "paper-budget", "denoisers-official", "all"),
+    (IP, "official-stats", "official-stats-adaptive", "all"),
+    (IP, "official-stats-seeds", "official-stats-seeds-adaptive", "all"),
+    (REACHER, "main", "adaptive", "all"), (REACHER, "main", "pgd50", "all"), (REACHER, "main", "full-budget", "all"),
+    (REACHER, "main", "full-budget-all", "all"), (REACHER, "paper-budget", "paper-budget-adaptive", "all"),
+    (REACHER, "paper-budget", "paper-budget-pgd50", "all"), (REACHER, "official-stats", "official-stats-adaptive", "all"),
+    (REACHER, "main", "ablation", 3),  # SAC, bW 0.4, K 1e4 at seed 1
+    (HOPPER, "main", "adaptive", "all"), (HOPPER, "main", "pgd50", "all"), (HOPPER, "main", "full-budget", "all"),
+    (HOPPER, "main", "ablation", 2),  # SAC, bW 0.15 at seed 1
 ])
-def test_results_grids_reuse_the_main_grids_runs(tmp_path, main_grid, extra, shared_runs):
-    main_runs = {j.hash for j in expand(ROOT / "grids" / f"{main_grid}.yaml", tmp_path).train}
-    shared = main_runs & {j.hash for j in expand(ROOT / "grids" / f"{extra}.yaml", tmp_path).train}
-    assert shared == main_runs if shared_runs == "all" else len(shared) == shared_runs
+def test_a_block_beside_a_table_reuses_its_runs(tmp_path, grid, table, beside, shared):
+    table_runs = {j.hash for j in expand(grid, tmp_path, only=[table]).train}
+    beside_runs = {j.hash for j in expand(grid, tmp_path, only=[beside]).train}
+    assert beside_runs <= table_runs if shared == "all" else len(beside_runs & table_runs) == shared
 
 
-SETUP = ("seed", "action_range", "norm_freeze")  # what the grids beside the IP paper-budget one change
+SETUP = ("seed", "action_range", "norm_freeze")  # what the blocks beside the IP paper-budget one change
 
 
-@pytest.mark.parametrize("grid, setups, denoised", [
-    ("results-ip-paper-budget-s2", {(2, "env", "warmup")}, True),
-    ("results-ip-paper-budget-s3", {(3, "env", "warmup")}, True),
-    ("results-ip-paper-budget-unit-actions", {(1, "unit", "warmup")}, False),
-    ("results-ip-paper-budget-official-stats", {(1, "env", "never")}, True),
-    ("results-ip-paper-budget-official-stats-s2", {(2, "env", "never")}, True),
-    ("results-ip-paper-budget-official-stats-s3", {(3, "env", "never")}, True),
-    ("results-ip-paper-budget-official-stats-s45", {(4, "env", "never"), (5, "env", "never")}, True),
+@pytest.mark.parametrize("block, seeds, setups, denoised", [
+    ("paper-budget-seeds", [2], {(2, "env", "warmup")}, True),
+    ("paper-budget-seeds", [3], {(3, "env", "warmup")}, True),
+    ("unit-actions", None, {(1, "unit", "warmup")}, False),
+    ("official-stats", [1], {(1, "env", "never")}, True),
+    ("official-stats", [2], {(2, "env", "never")}, True),
+    ("official-stats-seeds", [3], {(3, "env", "never")}, True),
+    ("official-stats-seeds", [4, 5], {(4, "env", "never"), (5, "env", "never")}, True),
 ])
-def test_a_grid_beside_the_paper_budget_one_changes_only_what_it_says(tmp_path, grid, setups, denoised):
-    def cells(name: str) -> tuple[set[tuple], set[str], set[tuple[str, ...]], set[tuple[str, ...]]]:
-        plan = expand(ROOT / "grids" / f"{name}.yaml", tmp_path)
-        runs = {j.hash: j.config for j in plan.train if j.config["defense"] != "vq"}  # VQ: seed 1 only
+def test_a_block_beside_the_paper_budget_one_changes_only_what_it_says(tmp_path, block, seeds, setups, denoised):
+    def cells(block: str, seeds: list[int] | None) -> tuple[set[tuple], set[str], set[tuple], set[tuple]]:
+        plan = expand(IP, tmp_path, seeds=seeds, only=[block])
+        runs = {j.hash: j.config for j in plan.train if j.config["defense"] != "vq"}  # VQ: seeds 1-2 only
         evals = {(runs[e.run]["defense"], e.attack, json.dumps({**json.loads(e.options), "denoiser": None}),
                   str(e.cells)) for e in plan.evaluate if e.run in runs}
         own = {e for e in evals if '"defense"' not in e[2]}
         return ({tuple(c[k] for k in SETUP) for c in runs.values()},
                 {json.dumps({**c, **dict.fromkeys(SETUP)}, sort_keys=True) for c in runs.values()}, own, evals - own)
 
-    _, main_configs, main_own, main_denoised = cells("results-ip-paper-budget")
-    assert cells(grid) == (setups, main_configs, main_own, main_denoised if denoised else set())
+    _, main_configs, main_own, main_denoised = cells("paper-budget", None)
+    assert cells(block, seeds) == (setups, main_configs, main_own, main_denoised if denoised else set())
 
 
-def test_the_reacher_official_stats_grid_reruns_the_main_grid_in_the_other_frame(tmp_path):
-    def cells(name: str) -> tuple[dict[tuple, dict], set[tuple], set[tuple]]:
-        plan = expand(ROOT / "grids" / f"{name}.yaml", tmp_path)
+def test_the_reacher_official_stats_block_reruns_the_main_block_in_the_other_frame(tmp_path):
+    def cells(block: str) -> tuple[dict[tuple, dict], set[tuple], set[tuple]]:
+        plan = expand(REACHER, tmp_path, only=[block])
         key = {j.hash: (j.config["defense"], j.config["sa_reg"], j.config["seed"]) for j in plan.train}
         return ({key[j.hash]: {**j.config, "norm_freeze": None} for j in plan.train},
                 {(key[d.run], d.defense, d.options) for d in plan.denoise},
                 {(key[e.run], e.attack, str({**e.settings, "denoiser": None}), str(e.cells)) for e in plan.evaluate})
 
-    frames = {j.config["norm_freeze"] for j in expand(ROOT / "grids" / "results-reacher-official-stats.yaml",
-                                                      tmp_path).train}
-    runs, denoisers, evals = cells("results-reacher-official-stats")
+    frames = {j.config["norm_freeze"] for j in expand(REACHER, tmp_path, only=["official-stats"]).train}
+    runs, denoisers, evals = cells("official-stats")
     assert frames == {"never"} and len(runs) == 20 and len(denoisers) == 10
-    assert (runs, denoisers, evals) == cells("results-reacher")
+    assert (runs, denoisers, evals) == cells("main")
+    never = [parse_set("train.norm_freeze=never")]
+    assert hashes(expand(REACHER, tmp_path, sets=never, only=["main"])) == hashes(
+        expand(REACHER, tmp_path, only=["official-stats"]))
 
 
 def test_adaptive_attacks_are_planned_only_for_the_transform_they_search(tmp_path):
-    plan = expand(ROOT / "grids" / "results-ip-adaptive.yaml", tmp_path)
+    plan = expand(IP, tmp_path, only=["adaptive"])
     defense = {j.hash: j.config["defense"] for j in plan.train}
     planned = {(json.loads(j.options).get("defense", defense[j.run]), j.attack)
                for j in plan.evaluate if j.attack != "natural"}
     assert planned == {("none", "random-search"), ("aed", "random-search"), ("vaed", "random-search"),
                        ("bdr", "bin-flip"), ("bdr", "random-search"), ("vq", "codeword"), ("vq", "random-search")}
+    assert {t for j in plan.evaluate if j.attack != "natural" for t, _ in j.cells} == {"white"}
 
 
 def test_a_test_time_t_is_attacked_as_the_transform_it_names(tmp_path):
@@ -424,11 +460,6 @@ def test_bad_certify_entry_is_exit_2(tmp_path, capsys, certify, named):
     assert named in capsys.readouterr().err and not (tmp_path / "b.db").exists()
 
 
-def hashes(plan) -> dict[str, set[str]]:
-    """Every job hash of a plan, by kind."""
-    return {kind: {j.hash for j in getattr(plan, kind)} for kind in ("train", "denoise", "evaluate", "certify")}
-
-
 RUNS = "envs: [InvertedPendulum-v5]\ntrain: {steps: 300, warmup_steps: 100}\nevaluate: {attacks: [random], episodes: 2}\n"
 
 
@@ -502,6 +533,15 @@ def test_gray_box_cells_are_planned_only_for_attacks_whose_threats_include_gray(
     assert [j.attack for j in gray_only.evaluate] == ["natural"]
 
 
+def test_the_adaptive_attacks_get_no_gray_box_cell(tmp_path):
+    grid = write(tmp_path, "g.yaml", RUNS.replace("[random]", "[random, codeword, bin-flip, random-search], "
+                                                  "threats: [gray, white]")
+                 + "defenses: {bdr: {}, vq: {codebook_size: 50}}\nseeds: [0]\n")
+    threats = {(j.attack, t) for j in expand(grid, tmp_path).evaluate for t, _ in j.cells}
+    assert threats == {("natural", "none"), ("random", "gray"), ("random", "white"), ("codeword", "white"),
+                       ("bin-flip", "white"), ("random-search", "white")}
+
+
 BAD_OVERRIDES = [
     (["--seeds", "x"], "--seeds takes seeds like 4-5"),
     (["--seeds", "5-3"], "--seeds takes seeds like 4-5"),
@@ -538,3 +578,63 @@ def test_bad_composition_is_one_line_exit_2(tmp_path, capsys, files, named):
     assert main(["grid", "status", str(tmp_path / "top.yaml"), "--db", str(tmp_path / "t.db")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and named in err, err
+
+
+GOLDEN = json.loads((ROOT / "tests" / "golden" / "grid_hashes.json").read_text())["grids"]  # the 43 files replaced
+ROW = re.compile(r"^#\s+(\S+\.yaml)\s+(tirl grid run \S+.*)$")  # a header's "old file   command" row
+KINDS = ("train", "denoise", "evaluate", "certify")
+
+
+def committed_grids() -> list[Path]:
+    return sorted(GRIDS.rglob("*.yaml"))
+
+
+def reproductions() -> dict[str, str]:
+    """Old grid file -> the command its replacement's header gives for it (a file kept as it was: itself)."""
+    rows = {"tiny.yaml": "tirl grid run grids/tiny.yaml"}
+    for path in committed_grids():
+        for old, command in (ROW.match(line).groups() for line in path.read_text().splitlines() if ROW.match(line)):
+            assert old not in rows, f"{old} reproduced twice"
+            rows[old] = command
+    return rows
+
+
+def planned(command: str, tmp: Path):
+    """The plan `tirl grid run ...` would run, expanded as the command line does."""
+    args = build_parser().parse_args([*shlex.split(command)[1:], "--root", str(tmp)])
+    return plan_of(args)
+
+
+def test_grids_holds_a_handful_of_files_each_parsing_whole_and_block_by_block(tmp_path):
+    assert [p for p in sorted(GRIDS.rglob("*")) if p.is_file()] == committed_grids() and len(committed_grids()) <= 12
+    for path in committed_grids():
+        whole = hashes(expand(path, tmp_path))
+        blocks = [hashes(expand(path, tmp_path, only=[name])) for name in grid_blocks(path)]
+        assert whole["train"] and whole == {k: set().union(*(b[k] for b in blocks)) for k in KINDS}, path
+
+
+@pytest.mark.parametrize("old", sorted(GOLDEN))
+def test_the_command_for_an_old_grid_plans_exactly_its_jobs(tmp_path, old):
+    plan = planned(reproductions()[old], tmp_path)
+    assert {k: sorted(v) for k, v in hashes(plan).items()} == GOLDEN[old]
+
+
+def test_the_committed_grids_plan_exactly_the_old_grids_jobs(tmp_path):
+    assert set(reproductions()) == set(GOLDEN)
+    new = [hashes(expand(path, tmp_path)) for path in committed_grids()]
+    for kind in KINDS:
+        assert set().union(*(n[kind] for n in new)) == {h for old in GOLDEN.values() for h in old[kind]}, kind
+    everything = hashes(expand(GRIDS / "results" / "all.yaml", tmp_path))  # RESULTS.md in one command
+    assert everything == {k: {h for name, old in GOLDEN.items() if name.startswith("results-") for h in old[k]}
+                          for k in KINDS}
+
+
+def test_every_job_in_the_results_database_is_still_planned(tmp_path):
+    db = sqlite3.connect(f"file:{ROOT / 'results' / 'tirl.db'}?mode=ro", uri=True)
+    plan = hashes(expand(GRIDS / "results" / "all.yaml", tmp_path))
+    for kind, table in zip(KINDS, ("runs", "denoisers", "eval_jobs", "certificates")):
+        stored = {h for (h,) in db.execute(f"SELECT hash FROM {table}")}
+        assert stored and stored <= plan[kind], (table, sorted(stored - plan[kind])[:5])
+    adaptive = db.execute("SELECT COUNT(*) FROM evaluations WHERE threat = 'gray' AND attack IN "
+                          "('codeword', 'bin-flip', 'random-search')").fetchone()[0]
+    assert adaptive == 0  # no gray-box adaptive cell was ever stored, so none is dropped from the report

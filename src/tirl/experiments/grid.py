@@ -78,6 +78,7 @@ DEFAULT_EVAL = {"attacks": ["random", "action-diff", "min-q", "robust-sarsa", "p
                 "threats": ["gray"], "episodes": 50, "max_steps": None, "seed": 12_345, "options": {},
                 "budget": 1.0}
 Log = Callable[[str], None]
+YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml where built: a big grid parses in ms
 
 
 @dataclass
@@ -212,7 +213,7 @@ def config_digest(config: dict[str, Any]) -> str:
 def load(path: Path) -> dict[str, Any]:
     """The grid file's mapping, or one UsageError line for a file that is missing or not YAML."""
     try:
-        data = yaml.safe_load(Path(path).read_text())
+        data = yaml.load(Path(path).read_text(), Loader=YAML_LOADER)
     except FileNotFoundError:
         raise UsageError(f"no grid file {path}") from None
     except yaml.YAMLError as e:
@@ -538,9 +539,8 @@ def eval_jobs(run: TrainJob, s: dict[str, Any], eps: list[float], threads: int,
     cells = {NATURAL: (("none", 0.0),)}
     for attack in s["attacks"]:
         cls = attack_class(attack)
-        threats = getattr(cls, "threats", THREATS)  # adaptive attacks search through the real T: white-box only
-        if cls.applies_to(transform):  # codeword on VQ runs only, bin-flip on BDR
-            cells[attack] = tuple((t, e) for t in s["threats"] if t in threats for e in eps)
+        if cls.applies_to(transform):  # codeword on VQ runs only, bin-flip on BDR; the adaptive ones white-box only
+            cells[attack] = tuple((t, e) for t in s["threats"] if t in cls.threats for e in eps)
     jobs = []
     for attack, attack_cells in cells.items():
         if not attack_cells:
