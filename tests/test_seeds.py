@@ -15,7 +15,10 @@ from tirl import train as training
 from tirl.agent.sac import SACConfig
 from tirl.cli import main
 from tirl.run import RunDir, TrainConfig, load_agent
-from tirl.seeds import SeedEnsemble, member_slice, networks, parse_seeds, resume_seeds, start_seeds
+from tirl.seeds import (SeedEnsemble, member_slice, networks, parse_seeds, resume_seeds, start_ensemble,
+                        start_seeds)
+from tirl.errors import UsageError
+from tirl.transforms import BDR, VQ, Identity
 
 SMALL = TrainConfig(env_id=PENDULUM, steps=400, warmup_steps=200, eval_every=300, eval_episodes=1,
                     checkpoint_every=200, replay_size=1000, sac=SACConfig(hidden=(32, 32), batch_size=32))
@@ -100,10 +103,58 @@ def test_members_write_back_their_own_optimizer_state(tmp_path: Path, config: Tr
     assert isinstance(again, SeedEnsemble)
 
 
+BDR_SMALL = dataclasses.replace(SMALL, defense="bdr", bin_width=0.1)
+
+
+def test_a_member_is_bitwise_independent_of_its_partners_defenses(tmp_path: Path) -> None:
+    """SAC seed 1 beside SAC, BDR or VQ seed 2 (the same draws from the shared generator): the same run."""
+    runs = []
+    for name, partner in [("sac", SMALL), ("bdr", BDR_SMALL), ("vq", VQ_SMALL)]:
+        configs = [dataclasses.replace(SMALL, seed=1), dataclasses.replace(partner, seed=2)]
+        ensemble = start_ensemble(configs, [tmp_path / name / "a", tmp_path / name / "b"], progress=False)
+        ensemble.train()
+        runs.append(ensemble.members)
+    for (a, partner), (b, other) in zip(runs, runs[1:]):
+        assert same(a.agent.state_dict(), b.agent.state_dict()) and a.best_eval == b.best_eval
+        assert np.array_equal(a.replay.obs, b.replay.obs) and a.episodes == b.episodes
+        assert not np.array_equal(partner.replay.obs, other.replay.obs)  # the partners did differ
+    assert [type(m.agent.transform) for _, m in runs] == [Identity, BDR, VQ]
+
+
+def test_mixed_ensemble_trains_and_resumes_together_and_alone(tmp_path: Path, capsys) -> None:
+    """SAC, BDR, VQ and SAC-SA (and VQ + SA at another kappa) as one ensemble; each run its own method."""
+    configs = [SMALL, BDR_SMALL, VQ_SMALL, dataclasses.replace(SMALL, sa_reg=0.5, sa_ramp=50),
+               dataclasses.replace(VQ_SMALL, codebook_size=16, sa_reg=2.0, sa_eps=0.1)]
+    runs = [tmp_path / f"m{i}" for i in range(len(configs))]
+    ensemble = start_ensemble(configs, runs, progress=False)
+    ensemble.train()
+    assert [("loss/actor_reg" in m.metrics, "vq/perplexity" in m.metrics) for m in ensemble.members] == [
+        (False, False), (False, False), (False, True), (True, False), (True, True)]
+    assert float(ensemble.members[3].metrics["loss/actor_reg"]) > 0
+    agents = [load_agent(r)[0] for r in runs]
+    assert [a.transform.K for a in agents if isinstance(a.transform, VQ)] == [32, 16]
+    assert main(["train", "--resume", *map(str, runs), "--steps", "500", *COMMON]) == 0
+    assert [json.loads(line)["steps"] for line in capsys.readouterr().out.splitlines()] == [500] * 5
+    assert main(["train", "--resume", str(runs[4]), "--steps", "600", *COMMON]) == 0
+    assert json.loads(capsys.readouterr().out)["steps"] == 600
+    assert [RunDir(r).config().defense for r in runs] == ["none", "bdr", "vq", "none", "vq"]
+
+
+@pytest.mark.parametrize("other, message", [
+    (dataclasses.replace(SMALL, steps=500), "these differ: steps"),
+    (dataclasses.replace(SMALL, sac=SACConfig(hidden=(64, 64), batch_size=32)), "these differ: sac"),
+    (dataclasses.replace(SMALL, atla_steps=100), "--pa-atla"),
+    (dataclasses.replace(SMALL, sa_reg=0.5, sa_steps=3), "--sa-steps"),
+])
+def test_ensembles_refuse_members_that_cannot_share_networks(tmp_path: Path, other: TrainConfig,
+                                                             message: str) -> None:
+    with pytest.raises(UsageError, match=message):
+        start_ensemble([dataclasses.replace(SMALL, sa_reg=0.5), other], [tmp_path / "a", tmp_path / "b"])
+    assert not (tmp_path / "a").exists()
+
+
 @pytest.mark.parametrize("text", ["", "a-b", "3,3", "-1", "5-2"])
 def test_bad_seed_lists_are_rejected(text: str) -> None:
-    from tirl.errors import UsageError
-
     with pytest.raises(UsageError, match="--seeds"):
         parse_seeds(text)
 

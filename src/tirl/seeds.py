@@ -1,4 +1,6 @@
-"""Several runs trained in one process as a batched ensemble (`--seeds 1-5`).
+"""Several runs trained in one process as a batched ensemble: the seeds of one config (`--seeds 1-5`), or
+runs of different defenses and settings (SAC, BDR at several bW, VQ at several K, SA kappa) that share
+network shapes and step budget (`SHARED`), e.g. one environment's methods x seeds in a grid.
 
 Each member keeps what makes it a run of its own, in a per-run `Trainer` (tirl.train): environment,
 replay buffer, normalizer, transformation (a VQ codebook and its search index are the member's own
@@ -25,7 +27,7 @@ import torch
 from tirl.agent.sac import SAC
 from tirl.errors import UsageError
 from tirl.run import RunDir, TrainConfig
-from tirl.train import Trainer, resume, start, update
+from tirl.train import Trainer, resume, start, update, validate
 from tirl.transforms.members import MemberTransforms
 
 
@@ -69,7 +71,7 @@ def load_networks(agent: SAC, state: dict[str, torch.Tensor]) -> None:
 
 
 def optimizer_slice(state: dict[str, Any], i: int, members: int, nets: int, own: list[int]) -> dict[str, Any]:
-    """Member i's Adam state: its rows of the nets stacked parameters, then its transformation's own ones
+    """Member i's Adam state: its rows of the networks' stacked parameters, then its transformation's own ones
     (own[j]: member j's count, in order after the networks')."""
     first = nets + sum(own[:i])
     moments = state["state"]
@@ -109,11 +111,11 @@ class SeedEnsemble:
         self.agent.optimizer.load_state_dict(
             optimizer_stacked([m.agent.optimizer.state_dict() for m in members], self.nets))
 
-    def write_back(self, which: list[Trainer] | None = None) -> None:
-        """Copy each member's slice of the networks and optimizer into its own Trainer's agent (all, or which)."""
+    def write_back(self, which: list[Trainer]) -> None:
+        """Copy these members' slices of the networks and optimizer into their own Trainers' agents."""
         state, optimizer, e = networks(self.agent), self.agent.optimizer.state_dict(), len(self.members)
         for i, m in enumerate(self.members):
-            if which is None or m in which:
+            if m in which:
                 load_networks(m.agent, member_slice(state, i, e))
                 m.agent.optimizer.load_state_dict(optimizer_slice(optimizer, i, e, self.nets, self.own))
 
@@ -148,20 +150,36 @@ class SeedEnsemble:
         return [{"run": str(m.run.path), **m.summary()} for m in self.members]
 
 
+SHARED = ("env_id", "steps", "warmup_steps", "precision", "origin", "sac")  # one network shape, batch and lockstep
+
+
 def check_members(configs: list[TrainConfig]) -> None:
-    """One config but for the seed, and the features a batched ensemble supports."""
+    """Members may differ in seed, defense and its settings, SA and evaluation settings, but share the network
+    shapes and the lockstep (SHARED), SA members their PGD steps; no PA-ATLA (one adversary per run)."""
     first = configs[0]
     for c in configs[1:]:
-        if dataclasses.replace(c, seed=first.seed) != first:
-            raise UsageError("runs trained together as one ensemble must share every setting but the seed")
-    if len(configs) > 1 and first.atla_steps > 0:
+        differing = [key for key in SHARED if getattr(c, key) != getattr(first, key)]
+        if differing:
+            raise UsageError("runs trained together as one ensemble must share " + ", ".join(SHARED) +
+                             f"; these differ: {', '.join(differing)}")
+    if len(configs) > 1 and any(c.atla_steps > 0 for c in configs):
         raise UsageError("--seeds does not support --pa-atla (one adversary per seed); train its seeds apart")
+    if len({c.sa_steps for c in configs if c.sa_reg > 0}) > 1:
+        raise UsageError("SA runs trained together as one ensemble must share --sa-steps")
 
 
 def start_seeds(config: TrainConfig, seeds: list[int], outs: list[Path], progress: bool = True) -> SeedEnsemble:
     """New runs of config, one per seed, in outs (all checked before any is created)."""
-    configs = [dataclasses.replace(config, seed=s).resolved() for s in seeds]
+    return start_ensemble([dataclasses.replace(config, seed=s) for s in seeds], outs, progress)
+
+
+def start_ensemble(configs: list[TrainConfig], outs: list[Path], progress: bool = True) -> SeedEnsemble:
+    """New runs of configs (seeds, defenses, SA settings that share SHARED), one in each of outs, trained
+    together (all checked before any is created)."""
+    configs = [c.resolved() for c in configs]
     check_members(configs)
+    for c in configs:
+        validate(c)
     for out in outs:
         if out.exists() and any(out.iterdir()):
             raise UsageError(f"{out} exists and is not empty; choose another --out")
