@@ -1,35 +1,58 @@
-"""`tirl report` on a fixed database matches the committed golden files; plots are written.
-
-Set TIRL_UPDATE_GOLDEN=1 to rewrite tests/golden/report.{md,tex} after an intended change.
+"""`tirl report` on a fixed database matches the committed golden files (never rewritten by the test: after an
+intended change, regenerate them by hand with `tirl report` on this fixture and review the diff); the numbers
+the report derives (CIs, IQM, probability of improvement, Worst, Worst (paired), the summary) against
+hand-computed values; plots are written; JSON and CSV carry every table.
 """
 
 from __future__ import annotations
 
+import csv
+import io
 import json
-import os
+import subprocess
+import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+from rliable import metrics
 
 from tirl.cli import main
 from tirl.experiments.grid import digest
 from tirl.experiments.store import Store, canonical
 from tirl.report import curve_label, load_results, render, training_curves
 from tirl.run import TrainConfig
+from tirl.stats import improvement_probability, iqm_cis, mean_cis
 
 GOLDEN = Path(__file__).parent / "golden"
 OPTIONS = canonical({"seed": 12345, "max_steps": None, "budget": 1.0, "attack_options": {}})
-ATTACK_DROP = {"random": 0.9, "action-diff": 0.5, "min-q": 0.4}
-METHODS = [("none", {}, 1.0), ("bdr", {"bin_width": 0.1}, 1.1), ("bdr", {"bin_width": 0.3}, 0.8),
-           ("vq", {}, 1.05)]
+QUARTER = canonical({**json.loads(OPTIONS), "budget": 0.25})
+METHODS = [("none", {}, 1.0, 5), ("bdr", {"bin_width": 0.1}, 1.1, 5), ("bdr", {"bin_width": 0.3}, 0.8, 5),
+           ("vq", {}, 1.05, 4)]
+SPREAD = {"random": (-10.0, 10.0), "action-diff": (300.0, -300.0), "min-q": (-200.0, 200.0)}  # per-episode
+
+
+def drops(seed: int, method: int) -> dict[str, float]:
+    """Each attack's kept fraction of natural at eps 0: Min Q is the lowest on even seeds, Action Diff on odd."""
+    low, high = (0.4, 0.5) if seed % 2 == 0 else (0.5, 0.4)
+    return {"random": 0.9, "action-diff": high + 0.02 * method, "min-q": low + 0.01 * method}
+
+
+def store_cell(store: Store, run: str, attack: str, threat: str, eps: float, returns: list[float],
+               options: str = OPTIONS, wall_s: float = 1.0) -> None:
+    store.upsert_evaluation({"run": run, "attack": attack, "eps": eps, "threat": threat, "episodes": len(returns),
+                             "options": options, "returns": returns, "lengths": [1000] * len(returns),
+                             "mean": sum(returns) / len(returns), "action_diff": 0.1, "unchanged": 0.5,
+                             "wall_s": wall_s, "prepare_s": 0.0})
 
 
 def fixed_database(tmp: Path) -> Path:
-    """Hopper runs of four methods (3 seeds; 2 for VQ) at two eps, and one Reacher method: fixed numbers."""
+    """Hopper runs of four methods (5 seeds; 4 for VQ) gray-box at two eps and white-box at one, and one Reacher
+    method: fixed numbers that vary by seed, so the lowest attack is Min Q on some seeds and Action Diff on others."""
     store = Store(tmp / "fixed.db")
     for env, methods, base in (("Hopper-v5", METHODS, 3000.0), ("Reacher-v5", METHODS[:1], -5.0)):
-        for m, (defense, params, scale) in enumerate(methods):
-            for seed in range(2 if defense == "vq" else 3):
+        for m, (defense, params, scale, seeds) in enumerate(methods):
+            for seed in range(seeds):
                 config = TrainConfig(env_id=env, defense=defense, seed=seed, steps=1000, **params).resolved()
                 h = digest(config.to_json())
                 run_dir = tmp / "runs" / h
@@ -42,15 +65,21 @@ def fixed_database(tmp: Path) -> Path:
                 store.claim("runs", h, "fixture:1")
                 store.finish("runs", h, "fixture:1", steps=1000, wall_s=10.0, steps_per_s=50.0 + 5 * m + seed)
                 natural = base * scale * (1 + 0.01 * seed)
-                cells = [("natural", "none", 0.0, natural)] + [
-                    (attack, "gray", eps, natural - abs(natural) * (1 - drop * (1 - eps) * (1 + 0.1 * (m == 1))))
-                    for attack, drop in ATTACK_DROP.items() for eps in (0.075, 0.15)]
-                for i, (attack, threat, eps, mean) in enumerate(cells):
-                    store.upsert_evaluation({
-                        "run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2, "options": OPTIONS,
-                        "returns": [mean - 10.0, mean + 10.0], "lengths": [1000, 1000], "mean": mean,
-                        "action_diff": 0.1, "unchanged": 0.5, "wall_s": 2.0 + seed + i, "prepare_s": 0.0})
+                store_cell(store, h, "natural", "none", 0.0, [natural - 10.0, natural + 10.0], wall_s=2.0 + seed)
+                settings = [("gray", 0.075), ("gray", 0.15)] + [("white", 0.075)] * (env == "Hopper-v5")
+                for i, (threat, eps) in enumerate(settings):
+                    for j, (attack, kept) in enumerate(drops(seed, m).items()):
+                        mean = natural - abs(natural) * (1 - kept * (1 - eps) * (1 - 0.05 * (threat == "white")))
+                        store_cell(store, h, attack, threat, eps, [mean + d for d in SPREAD[attack]],
+                                   wall_s=3.0 + seed + i + j)
     return tmp / "fixed.db"
+
+
+def table_lines(text: str, heading: str, index: int = 0) -> list[list[str]]:
+    """The cells of the index-th table under a heading line (the header row first)."""
+    section = text.split(f"### {heading}\n\n")[1].split("\n### ")[0].split("\n## ")[0]
+    tables = [block for block in section.split("\n\n") if block.startswith("| Method")]
+    return [[c.strip() for c in line.strip("|").split("|")] for line in tables[index].splitlines() if "---" not in line]
 
 
 def add_sac_run(store: Store, tmp: Path, config: TrainConfig, cells: list[tuple[str, str, float]],
@@ -62,38 +91,59 @@ def add_sac_run(store: Store, tmp: Path, config: TrainConfig, cells: list[tuple[
     store.claim("runs", h, "fixture:1")
     store.finish("runs", h, "fixture:1", steps=config.steps, wall_s=20.0, steps_per_s=50.0)
     for attack, threat, eps in cells:
-        store.upsert_evaluation({"run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
-                                 "options": options, "returns": [3500.0] * 2, "lengths": [1000, 1000], "mean": 3500.0,
-                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
+        store_cell(store, h, attack, threat, eps, [3500.0] * 2, options)
 
 
-ALL_CELLS = [("natural", "none", 0.0)] + [(a, "gray", 0.075) for a in ATTACK_DROP]
+ALL_CELLS = [("natural", "none", 0.0)] + [(a, "gray", 0.075) for a in SPREAD]
 
 
 @pytest.mark.parametrize("fmt, name", [("md", "report.md"), ("latex", "report.tex")])
 def test_report_matches_golden(tmp_path, capsys, fmt, name):
-    db = fixed_database(tmp_path)
-    assert main(["report", "--db", str(db), "--format", fmt]) == 0
-    text = capsys.readouterr().out
-    golden = GOLDEN / name
-    if os.environ.get("TIRL_UPDATE_GOLDEN"):
-        golden.write_text(text)
-    assert text == golden.read_text()
+    golden = (GOLDEN / name).read_text()
+    assert main(["report", "--db", str(fixed_database(tmp_path)), "--format", fmt]) == 0
+    assert capsys.readouterr().out == golden
 
 
 def test_report_content_follows_the_paper_rules(tmp_path):
     text = render(load_results(Store(fixed_database(tmp_path)), ["Hopper-v5"]), "md")
     assert "Reacher" not in text
-    table = text.split("### Hopper-v5, gray-box, eps = 0.075, 2 episodes; budget=1.0\n\n")[1].split("\n\n")[0].splitlines()
-    assert table[0] == "| Method | Natural | Random | Action Diff | Min Q | Average | Worst |"
-    cells = [[c.strip() for c in line.strip("|").split("|")] for line in table[2:]]
-    rows = [row[0] for row in cells]
-    assert rows == ["SAC (3 seeds)", "SAC-TIRL-BDR (bin_width=0.1, 3 seeds)", "SAC-TIRL-BDR (bin_width=0.3, 3 seeds)",
-                    "SAC-TIRL-VQ (2 seeds)"]
+    header, *cells = table_lines(text, "Hopper-v5, gray-box, eps = 0.075, 2 episodes")
+    assert header == ["Method", "Natural", "Random", "Action Diff", "Min Q", "Average", "Worst", "Worst (paired)"]
+    assert [row[0] for row in cells] == ["SAC (5 seeds)", "SAC-TIRL-BDR (bin_width=0.1, 5 seeds)",
+                                         "SAC-TIRL-BDR (bin_width=0.3, 5 seeds)", "SAC-TIRL-VQ (4 seeds)"]
     sac, bdr = cells[0], cells[1]
-    assert sac[1] == "3030 ± 24"  # natural: seeds 3000, 3030, 3060; std with ddof=0
-    assert sac[6] == sac[4] and sac[4] != sac[5]  # Worst = Min Q, the lowest attack
-    assert bdr[1] == "**3333 ± 27**" and not sac[1].startswith("**")  # 3030 < 0.95 * 3333
+    assert sac[1] == "3060 ± 42"  # natural: 3000, 3030, 3060, 3090, 3120; std with ddof=0: 30 * sqrt(2)
+    worst, paired, min_q, action_diff = (float(sac[i].strip("*").split(" ± ")[0]) for i in (6, 7, 4, 3))
+    assert worst < min(min_q, action_diff)  # the lowest attack differs by seed: Worst is neither column
+    assert paired < worst  # per episode the attacks' offsets differ: the paired worst is lower still
+    assert bdr[1] == "**3366 ± 47**" and not sac[1].startswith("**")  # BDR's CI lies above every other row's
+
+
+def test_worst_and_paired_worst_against_hand_computed_values(tmp_path):
+    store = Store(tmp_path / "one.db")
+    add_sac_run(store, tmp_path, TrainConfig(env_id="Hopper-v5", seed=0, steps=1000).resolved(), [])
+    run = store.runs()[0]["hash"]
+    store_cell(store, run, "natural", "none", 0.0, [200.0, 200.0])
+    for attack, returns in (("random", [100.0, 20.0]), ("action-diff", [40.0, 80.0]), ("min-q", [60.0, 60.0])):
+        store_cell(store, run, attack, "gray", 0.075, returns)
+    (header, row) = table_lines(render(load_results(store), "md"), "Hopper-v5, gray-box, eps = 0.075, 2 episodes")
+    cells = dict(zip(header, row))
+    assert cells["Average"] == "95" and cells["Worst"] == "60"  # (200 + 60 + 60 + 60) / 4; every attack's mean is 60
+    assert cells["Worst (paired)"] == "30"  # episode 1: min(100, 40, 60) = 40, episode 2: min(20, 80, 60) = 20
+
+
+def test_the_bootstrap_ci_iqm_and_improvement_probability_against_hand_computed_values():
+    # The mean of 5 (6) seeds resampled: 2k for k ~ Binomial(5, 1/5) (Binomial(6, 1/6)) ones among the draws;
+    # P(k = 0) > 2.5% and P(k <= 2) < 97.5% < P(k <= 3), so the 95% percentile CI is [0, 6] for either.
+    assert mean_cis([[0, 0, 0, 0, 10]]) == [(0.0, 6.0)]
+    assert mean_cis([[0, 0, 0, 0, 0, 12]]) == [(0.0, 6.0)]
+    assert mean_cis([[3.0] * 5]) == [(3.0, 3.0)]
+    (iqm, low, high), = iqm_cis([[1, 2, 3, 4, 100]])
+    assert iqm == 3.0 and low <= iqm <= high  # 25% trimmed: the middle three of five
+    for seeds in ([1.0, 5.0, 2.0, 8.0], [3.0, 1.0, 4.0, 1.0, 5.0, 9.0, 2.0, 6.0]):
+        assert iqm_cis([seeds])[0][0] == pytest.approx(metrics.aggregate_iqm(np.array(seeds)[:, None]))
+    assert improvement_probability([1, 2, 3], [2, 2, 0]) == pytest.approx(6 / 9)  # 5 wins and 2 ties of 9 pairs
+    assert mean_cis([[0, 0, 0, 0, 10]]) == mean_cis([[0, 0, 0, 0, 10]])  # seeded: the same CI every time
 
 
 def test_report_writes_plots(tmp_path):
@@ -110,9 +160,10 @@ def test_training_curves_name_the_seeds_whose_run_directory_is_at_hand(tmp_path)
     sac = sorted((r for r in results.runs.values() if r["method"] == "SAC"), key=lambda r: r["seed"])
     (Path(sac[0]["run_dir"]) / "evals.jsonl").unlink()  # as on a machine without that run's directory
     points = training_curves(results)["Hopper-v5"]["SAC"]
-    assert {step: sorted(v) for step, v in points.items()} == {500: [1501.0, 1502.0], 1000: [3001.0, 3002.0]}
-    assert curve_label("SAC", points) == "SAC (2 seeds)"  # the tables average 3
-    assert curve_label("SAC-TIRL-VQ", training_curves(results)["Hopper-v5"]["SAC-TIRL-VQ"]) == "SAC-TIRL-VQ (2 seeds)"
+    assert {step: sorted(v) for step, v in points.items()} == {500: [1501.0, 1502.0, 1503.0, 1504.0],
+                                                               1000: [3001.0, 3002.0, 3003.0, 3004.0]}
+    assert curve_label("SAC", points) == "SAC (4 seeds)"  # the tables average 5
+    assert curve_label("SAC-TIRL-VQ", training_curves(results)["Hopper-v5"]["SAC-TIRL-VQ"]) == "SAC-TIRL-VQ (4 seeds)"
 
 
 def test_missing_database_or_environment_is_a_usage_error(tmp_path, capsys):
@@ -127,17 +178,18 @@ def test_missing_database_or_environment_is_a_usage_error(tmp_path, capsys):
 def test_seed_filter_averages_only_those_seeds(tmp_path, capsys):
     db = fixed_database(tmp_path)
     text = render(load_results(Store(db), ["Hopper-v5"], [1, 2]), "md")
-    table = text.split("### Hopper-v5, gray-box, eps = 0.075, 2 episodes; budget=1.0\n\n")[1].split("\n\n")[0]
+    table = text.split("### Hopper-v5, gray-box, eps = 0.075, 2 episodes\n\n")[1].split("\n\n")[0]
     assert "| SAC (2 seeds) | 3045 ± 15 |" in table  # natural of seeds 1 and 2: 3030, 3060
-    assert "SAC-TIRL-VQ (1 seed)" in table  # VQ has seeds 0 and 1 only
-    assert main(["report", "--db", str(db), "--env", "Reacher-v5", "--seed", "2", "--seed", "3"]) == 2
-    assert "no finished runs with seed 3" in capsys.readouterr().err
+    assert "SAC-TIRL-VQ (2 seeds)" in table
+    assert "SAC-TIRL-VQ (1 seed)" in render(load_results(Store(db), ["Hopper-v5"], [3, 4]), "md")  # VQ: seeds 0-3
+    assert main(["report", "--db", str(db), "--env", "Reacher-v5", "--seed", "2", "--seed", "9"]) == 2
+    assert "no finished runs with seed 9" in capsys.readouterr().err
 
 
 def test_an_unknown_seed_is_a_usage_error_naming_the_present_ones(tmp_path, capsys):
     assert main(["report", "--db", str(fixed_database(tmp_path)), "--env", "Hopper-v5", "--seed", "7"]) == 2
     err = capsys.readouterr().err
-    assert "no finished runs with seed 7" in err and "of Hopper-v5; present: 0, 1, 2" in err
+    assert "no finished runs with seed 7" in err and "of Hopper-v5; present: 0, 1, 2, 3, 4" in err
 
 
 def test_paper_table_is_quoted_under_ours_for_the_same_setting(tmp_path):
@@ -157,16 +209,16 @@ def test_paper_table_is_quoted_under_ours_for_the_same_setting(tmp_path):
                                  "options": options, "returns": [mean, mean], "lengths": [1000, 1000], "mean": mean,
                                  "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
     text = render(load_results(store), "md", paper=True)
-    ours, theirs = text.split("eps = 0.3, 2 episodes; budget=1.0\n")[1].split("The paper, Table 2 (gray-box)")[:2]
-    assert "| SAC (1 seed) | **1000** | **400** | **700** | **400** |" in ours  # no std over one seed
+    ours, theirs = text.split("gray-box, eps = 0.3, 2 episodes\n")[1].split("The paper, Table 2 (gray-box)")[:2]
+    assert "| SAC (1 seed) | 1000 | 400 | 700 | 400 | 400 |" in ours  # no std, no CI, nothing bold over one seed
     assert theirs.split("\n\n")[0].endswith("its numbers, not ours; its Average and Worst over all its attacks):")
     quoted = theirs.split("\n\n")[1].splitlines()
     assert quoted[0] == "| Method | Natural | Min Q | Average | Worst |"
     assert quoted[2] == "| SAC | **1000 ± 0** | 736 ± 317 | 594 | 89 |"  # Average and Worst over all six columns
-    assert "attack_options={'steps': 50}, budget=1.0" in text  # that table is there, unquoted
+    assert "eps = 0.3, 2 episodes; PGD: 50 steps\n" in text  # that table is there, unquoted
     assert len(quoted) == 2 + 5 and "Table 3" not in text and text.count("The paper") == 1  # not at eps 0.2
     assert "The paper" not in render(load_results(store), "md")
-    assert "bootstrap CI" not in text  # one seed per row: no CI table to show
+    assert "95% CI of the mean" not in text  # one seed per row: no CI table to show
 
 
 def test_cost_table_leaves_out_evaluations_with_stronger_attack_settings(tmp_path):
@@ -179,7 +231,7 @@ def test_cost_table_leaves_out_evaluations_with_stronger_attack_settings(tmp_pat
                                  "options": stronger, "returns": [0.0, 0.0], "lengths": [10, 10], "mean": 0.0,
                                  "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1e6, "prepare_s": 0.0})
     text = render(load_results(store), "md")
-    assert "attack_options={'steps': 50}" in text  # its return table is there
+    assert "eps = 0.075, 2 episodes; PGD: 50 steps" in text  # its return table is there
     assert text.split("## Computational cost")[1] == before  # its cost is not averaged into Min Q's
 
 
@@ -189,8 +241,8 @@ def test_a_run_missing_an_attack_stays_out_of_that_table(tmp_path):
     with store.transaction() as db:  # as if the grid stopped before this run's Min Q job
         db.execute("DELETE FROM evaluations WHERE run = ? AND attack = 'min-q' AND eps = 0.075", (vq,))
     text = render(load_results(store, ["Hopper-v5"]), "md")
-    low, high = text.split("eps = 0.075, 2 episodes")[1].split("eps = 0.15, 2 episodes")
-    assert "| SAC-TIRL-VQ (1 seed) |" in low and "| SAC-TIRL-VQ (2 seeds) |" in high
+    low, high = text.split("gray-box, eps = 0.075, 2 episodes")[1].split("gray-box, eps = 0.15, 2 episodes")
+    assert "| SAC-TIRL-VQ (3 seeds) |" in low and "| SAC-TIRL-VQ (4 seeds) |" in high
 
 
 def test_a_run_that_predates_a_config_key_shares_its_methods_row(tmp_path):
@@ -201,42 +253,108 @@ def test_a_run_that_predates_a_config_key_shares_its_methods_row(tmp_path):
     with store.transaction() as db:
         db.execute("UPDATE runs SET config = ? WHERE hash = ?", (canonical(config), old["hash"]))
     text = render(load_results(store, ["Hopper-v5"]), "md")
-    assert "| SAC (3 seeds) |" in text and "precision" not in text
+    assert "| SAC (5 seeds) |" in text and "precision" not in text
 
 
 def test_a_row_label_names_a_departure_from_the_defaults_not_the_default(tmp_path):
     store = Store(fixed_database(tmp_path))
     add_sac_run(store, tmp_path, TrainConfig(env_id="Hopper-v5", seed=0, steps=1000, action_range="unit").resolved(),
                 ALL_CELLS)
-    text = render(load_results(store, ["Hopper-v5"]), "md").split("eps = 0.15")[0]
-    rows = [line.split(" | ")[0] for line in text.splitlines() if line.startswith("| SAC ")]
-    assert set(rows) == {"| SAC (3 seeds)", "| SAC (action_range=unit, 1 seed)"}
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    rows = [row[0] for row in table_lines(text, "Hopper-v5, gray-box, eps = 0.075, 2 episodes")[1:]]
+    assert {r for r in rows if r.startswith("SAC ")} == {"SAC (5 seeds)", "SAC (action_range=unit, 1 seed)"}
 
 
 def add_cells(store: Store, defense: str, attack: str, threat: str, eps: float, fraction: float) -> None:
     """Store `attack` cells for every Hopper run of `defense`: each run's natural return times fraction."""
     for run in (r for r in store.runs() if r["env"] == "Hopper-v5" and r["defense"] == defense):
         natural = next(e["mean"] for e in store.evaluations() if e["run"] == run["hash"] and e["attack"] == "natural")
-        store.upsert_evaluation({"run": run["hash"], "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
-                                 "options": OPTIONS, "returns": [natural * fraction] * 2, "lengths": [1000, 1000],
-                                 "mean": natural * fraction, "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0,
-                                 "prepare_s": 0.0})
+        store_cell(store, run["hash"], attack, threat, eps, [natural * fraction] * 2)
 
 
 def test_adaptive_attacks_get_their_own_table_beside_the_papers_worst(tmp_path):
     store = Store(fixed_database(tmp_path))
-    add_cells(store, "vq", "codeword", "gray", 0.075, 0.1)  # far below every gradient attack: masking found
-    add_cells(store, "none", "random-search", "gray", 0.075, 0.99)  # weaker than Min Q: Worst of all = Worst
+    add_cells(store, "vq", "codeword", "white", 0.075, 0.1)  # far below every gradient attack: masking found
+    add_cells(store, "none", "random-search", "white", 0.075, 0.99)  # weaker than every paper attack
     text = render(load_results(store, ["Hopper-v5"]), "md")
-    low = text.split("eps = 0.075, 2 episodes")[1].split("eps = 0.15, 2 episodes")[0]
-    main_table, adaptive = low.split("Adaptive attacks")
-    assert "| SAC (3 seeds) |" in main_table and "Codeword" not in main_table  # SAC lacks codeword: still a row
-    lines = adaptive.split("\n\n")[1].splitlines()
+    main_table = table_lines(text, "Hopper-v5, white-box, eps = 0.075, 2 episodes")
+    assert "Codeword" not in main_table[0] and "SAC (5 seeds)" in [r[0] for r in main_table]  # SAC lacks codeword
+    lines = text.split("Beyond the paper")[1].split("\n\n")[1].splitlines()
     assert lines[0] == "| Method | Codeword | Random search | Worst | Worst of all |"
     sac, vq = ([c.strip() for c in line.strip("|").split("|")] for line in lines[2:])
-    assert sac[0] == "SAC (3 seeds)" and sac[1] == "–" and sac[4].strip("*") == sac[3].strip("*")
-    assert vq[0] == "SAC-TIRL-VQ (2 seeds)" and vq[4].strip("*") == vq[1].strip("*") != vq[3].strip("*")
-    assert text.count("Adaptive attacks") == 1  # none at eps 0.15
+    paired = {row[0]: row[main_table[0].index("Worst (paired)")] for row in main_table[1:]}
+    assert sac[0] == "SAC (5 seeds)" and sac[1] == "–" and sac[4].strip("*") == paired["SAC (5 seeds)"].strip("*")
+    assert vq[0] == "SAC-TIRL-VQ (4 seeds)" and vq[4].strip("*") == vq[1].strip("*") != vq[3].strip("*")
+    assert text.count("Beyond the paper") == 1  # none gray-box, none at eps 0.15
+
+
+def test_gray_box_cells_of_white_box_only_attacks_are_left_out_and_named(tmp_path):
+    store = Store(fixed_database(tmp_path))
+    add_cells(store, "vq", "codeword", "gray", 0.075, 0.1)  # as old grids stored them
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    assert "Left out: 4 gray-box cells of white-box-only attacks (codeword)" in text
+    assert "Codeword" not in text and "Beyond the paper" not in text
+
+
+def test_a_learned_attack_below_its_full_budget_is_a_column_naming_its_budget(tmp_path):
+    store = Store(fixed_database(tmp_path))
+    for run in (r["hash"] for r in store.runs() if r["env"] == "Hopper-v5"):
+        store_cell(store, run, "robust-sarsa", "gray", 0.075, [100.0, 300.0], QUARTER)
+        store_cell(store, run, "min-q", "gray", 0.075, [-1e6, -1e6], QUARTER)  # no budget: the full one's cell stands
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    header, *rows = table_lines(text, "Hopper-v5, gray-box, eps = 0.075, 2 episodes")
+    assert header[1:] == ["Natural", "Random", "Action Diff", "Min Q", "RS (budget 0.25)", "Average", "Worst",
+                          "Worst (paired)"]
+    cells = dict(zip(header, rows[0]))
+    assert cells["RS (budget 0.25)"] == "200 ± 0" and cells["Worst"] == "200 ± 0"
+    assert cells["Worst (paired)"] == "200 ± 0"  # RS's 100 and 300 are each episode's lowest return
+    assert "budget=" not in text
+
+
+def test_summary_gives_one_line_per_method_with_its_verdict_against_sac(tmp_path, capsys):
+    db = fixed_database(tmp_path)
+    assert main(["report", "--db", str(db), "--summary"]) == 0
+    text = capsys.readouterr().out
+    assert "## Results" not in text and "Computational cost" not in text
+    header, *rows = table_lines(text, "Hopper-v5, eps = 0.075, 2 episodes")
+    assert header == ["Method", "Seeds", "Steps", "Natural", "Average (gray-box)", "Average (white-box)",
+                      "Worst of all (white-box)", "Worst of all from", "CI above SAC's"]
+    lines = {row[0]: dict(zip(header, row)) for row in rows}
+    assert list(lines) == ["SAC", "SAC-TIRL-BDR (bin_width=0.1)", "SAC-TIRL-BDR (bin_width=0.3)", "SAC-TIRL-VQ"]
+    assert lines["SAC"]["Seeds"] == "5" and lines["SAC-TIRL-VQ"]["Seeds"] == "4" and lines["SAC"]["Steps"] == "1e3"
+    assert lines["SAC"]["CI above SAC's"] == "–" and lines["SAC"]["Worst of all from"] == "paired, 3 attacks"
+    assert lines["SAC-TIRL-BDR (bin_width=0.1)"]["CI above SAC's"] == "average: yes, worst: yes"
+    assert lines["SAC-TIRL-BDR (bin_width=0.3)"]["CI above SAC's"] == "average: no, worst: no"
+    full = render(load_results(Store(db)), "md")
+    assert full.startswith(text)  # the full report opens with the same summary
+    white = dict(zip(*table_lines(full, "Hopper-v5, white-box, eps = 0.075, 2 episodes")[:2]))
+    assert lines["SAC"]["Worst of all (white-box)"] == white["Worst (paired)"]  # no adaptive attack: the paired worst
+
+
+def test_json_and_csv_carry_every_table(tmp_path, capsys):
+    db = fixed_database(tmp_path)
+    assert main(["report", "--db", str(db), "--format", "json"]) == 0
+    tables = json.loads(capsys.readouterr().out)
+    md = render(load_results(Store(db)), "md")
+    assert len(tables) == md.count("| Method |")
+    first = next(t for t in tables if t["section"] == "results")
+    assert first["title"] == "Hopper-v5, gray-box, eps = 0.075, 2 episodes"
+    assert [c["label"] for c in first["columns"]][-1] == "Worst (paired)"
+    sac = first["rows"][0]
+    assert sac["method"] == "SAC (5 seeds)" and sac["cells"]["natural"]["mean"] == pytest.approx(3060.0)
+    assert main(["report", "--db", str(db), "--format", "csv"]) == 0
+    rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
+    assert len(rows) == sum(len(r["cells"]) for t in tables for r in t["rows"])
+    natural = next(r for r in rows if r["section"] == "results" and r["column"] == "natural")
+    assert float(natural["mean"]) == pytest.approx(3060.0) and natural["method"] == "SAC (5 seeds)"
+    assert main(["report", "--db", str(db), "--format", "xml"]) == 2
+    assert "valid: md, latex, json, csv" in capsys.readouterr().err
+
+
+def test_importing_the_report_and_plots_leaves_matplotlib_alone():
+    code = "import sys, tirl.report, tirl.plots; print('matplotlib' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"  # no backend chosen on import: a notebook keeps its own
 
 
 def test_a_sweep_with_fewer_attacks_still_draws_every_eps(tmp_path):
@@ -248,11 +366,11 @@ def test_a_sweep_with_fewer_attacks_still_draws_every_eps(tmp_path):
     with store.transaction() as db:  # one SAC seed evaluated at eps 0.15 only: not part of the sweep
         db.execute("DELETE FROM evaluations WHERE run = ? AND attack = 'min-q' AND eps = 0.075", (sac[0],))
     results = load_results(store, ["Hopper-v5"])
-    assert "| SAC (3 seeds) |" not in render(results, "md").split("eps = 0.15, 2 episodes")[1]
+    assert "| SAC (5 seeds) |" not in render(results, "md").split("gray-box, eps = 0.15, 2 episodes")[1]
     series = ablation_series(results)[("Hopper-v5", "gray")]
     assert sorted(series["min-q"]["SAC"]) == [0.0, 0.075, 0.15]
-    assert [len(series["min-q"]["SAC"][e]) for e in (0.0, 0.075, 0.15)] == [2, 2, 2]  # the same seeds at every eps
-    assert len(series["action-diff"]["SAC"][0.15]) == 3 and "robust-sarsa" not in series  # RS at one eps only
+    assert [len(series["min-q"]["SAC"][e]) for e in (0.0, 0.075, 0.15)] == [4, 4, 4]  # the same seeds at every eps
+    assert len(series["action-diff"]["SAC"][0.15]) == 5 and "robust-sarsa" not in series  # RS at one eps only
 
 
 def test_an_ablation_keeps_its_sac_reference_beside_runs_of_another_budget(tmp_path):
@@ -274,6 +392,6 @@ def test_a_test_time_defense_row_names_the_budget_its_agents_rows_differ_in(tmp_
     store = Store(fixed_database(tmp_path))
     add_sac_run(store, tmp_path, TrainConfig(env_id="Hopper-v5", seed=0, steps=2000).resolved(),  # beside 1000 steps
                 ALL_CELLS, canonical({**json.loads(OPTIONS), "defense": defense}))
-    text = render(load_results(store, ["Hopper-v5"]), "md").split("eps = 0.15")[0]
-    rows = [line.split(" | ")[0] for line in text.splitlines() if line.startswith("| SAC")]
-    assert "| SAC (steps=1000, 3 seeds)" in rows and f"| {row}" in rows
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    rows = [r[0] for r in table_lines(text, "Hopper-v5, gray-box, eps = 0.075, 2 episodes")[1:]]
+    assert "SAC (steps=1000, 5 seeds)" in rows and row in rows

@@ -14,10 +14,7 @@ BAR_COLUMNS = tuple(c for c in ORDER if c not in ("average", "attack-average", "
 
 
 def pyplot():
-    """matplotlib's pyplot on the file-only Agg backend (imported only when a figure is drawn)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+    """matplotlib's pyplot, imported only when a figure is drawn; its backend is the caller's (the CLI picks Agg)."""
     import matplotlib.pyplot as plt
 
     return plt

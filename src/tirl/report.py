@@ -1,50 +1,77 @@
-"""Reports from the results database: the paper's Tables 2-4, bootstrap CIs, the cost table, and plots.
+"""Reports from the results database: a summary, the paper's Tables 2-4 with rliable statistics, cost, plots.
 
-Per environment and evaluation setting (threat, eps, episodes, options): rows = methods (runs
-grouped by their config without the seed), columns = Natural, the attacks, Average (natural and
-attacks together, as the paper) and Worst (the lowest attacked return, as the robust-RL literature
-reports). A cell is mean +- std (ddof=0) over seeds of each run's mean episode return; bold within
-5% of the column's best (tirl.table). The 95% CIs are scipy's percentile bootstrap over seeds with
-a fixed generator, so the output is deterministic. The adaptive attacks (tirl.attacks.search) get a
-table of their own under each setting's, beside the paper attacks' Worst; the certificates stored by
-grid certification jobs a table per environment. Plots: return vs eps per attack for each swept
-hyperparameter (the paper's bW and K ablation figures), and training curves from evals.jsonl.
+Per environment and evaluation setting (threat, eps, episodes, PGD options): rows = methods (runs grouped by
+their config without the seed), columns = Natural, the attacks, Average (natural and the paper's five, as the
+paper), Worst (the lowest attacked mean, as the robust-RL literature reports) and Worst (paired): the arms of
+one setting play the same episode seeds, so per episode the lowest return over every attack run on it,
+averaged; it is never above Worst. A learned attack (RS, PA-AD) run below its full training budget is a column
+of its own whose header names the budget. A cell is mean +- std (ddof=0) over seeds of each run's mean return;
+the 95% CIs are rliable's stratified bootstrap over seeds (tirl.stats), and a cell is bold only where its CI
+lies above every other row's. Attacks that exist only white-box (they score through the agent's own T: the
+adaptive searches, worst-of) get a table of their own and never enter a gray-box table; gray-box cells of them
+in a database are left out, and the report says how many. The summary gives one line per environment and
+method at the paper's eps. Plots: return vs eps per attack for each swept hyperparameter (the paper's bW and
+K ablation figures), and training curves from evals.jsonl.
 """
 
 from __future__ import annotations
 
+import csv
+import io
 import json
+import math
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
 
-from tirl.attacks import ADAPTIVE_ATTACKS, PAPER_ATTACKS
+from tirl.attacks import PAPER_ATTACKS, attack_class
 from tirl.errors import UsageError
 from tirl.experiments.store import Store, canonical
-from tirl.paper import PAPER, protocol
+from tirl.paper import COLUMNS as PAPER_COLUMNS, PAPER, protocol
 from tirl.plots import pyplot, save_figure
+from tirl.presets import preset
 from tirl.run import TrainConfig, method_name
-from tirl.table import (LABELS, ORDER, Score, bold_cells, digits_for, format_score, markdown_table, row_rank,
-                        seed_score)
+from tirl.stats import improvement_probability, iqm_cis, mean_cis, separated
+from tirl.table import (LABELS, ORDER, bold_cells, column_label, digits_for, format_score, markdown_table,
+                        row_rank, seed_score)
 
 NATURAL = "natural"
+WORST, WORST_PAIRED, WORST_OF, WORST_OF_ALL = "worst", "worst-paired", "worst-of", "worst-of-all"
+LEARNED = ("robust-sarsa", "pa-ad")  # their `budget` option scales their training
+FULL_BUDGET = 1.0
 BOOKKEEPING = ("seed", "eval_every", "eval_episodes", "checkpoint_every")  # do not define a method
 SWEPT = {"bdr": "bin_width", "vq": "codebook_size"}  # the paper's ablation hyperparameters
-BOOTSTRAP_SEED = 0
-BOOTSTRAP_RESAMPLES = 2000
 TRAIN_COST = "train_h"
-COST_LABELS = {TRAIN_COST: "Train (h / 1e6 steps)"}
-ADAPTIVE_NOTE = ("Adaptive attacks (gradient-free searches through the agent's own T; Worst: the lowest return "
-                 "under the paper's five attacks above):")
-DEFAULT_OPTIONS = {"seed": 12_345, "max_steps": None, "attack_options": {}}  # not in headings; budget always is
+REPORT_LABELS = {TRAIN_COST: "Train (h / 1e6 steps)", "steps": "Steps", "seeds": "Seeds",
+                 "natural-gray": "Natural", "average-gray": "Average (gray-box)", "average-white": "Average (white-box)",
+                 "worst-of-all-white": "Worst of all (white-box)", "worst-of-all-from": "Worst of all from",
+                 "clears-sac": "CI above SAC's", "iqm:average": "Average: IQM [95% CI]",
+                 "iqm:worst-paired": "Worst (paired): IQM [95% CI]", "poi:average": "Average: P(> SAC)",
+                 "poi:worst-paired": "Worst (paired): P(> SAC)"}
+DEFAULT_OPTIONS = {"seed": 12_345, "max_steps": None, "attack_options": {}}
+PGD_WORDS = {"steps": "{} steps", "step_size": "step size {}", "restarts": "{} restarts"}
+SCORE_TITLE = ("Results (mean ± std over seeds; bold: the column's best, where its 95% CI lies above every other "
+               "row's)")
+COLUMNS_NOTE = ("Average: Natural and the paper's five attacks (a learned attack at its full budget where every "
+                "seed of the row has it). Worst: the lowest of the attacks' means. Worst (paired): per episode, the "
+                "lowest return over the attacks (all arms play the same episode seeds), averaged; never above Worst. "
+                "Both over the attack columns every seed of the row has; a cell only some seeds have names them.")
+CI_NOTE = "95% CI of the mean over seeds (rliable's stratified bootstrap, 2000 resamples):"
+STATS_NOTE = ("IQM over seeds with its 95% CI, and the probability that a seed of the row beats a seed of its SAC "
+              "row (rliable's probability of improvement; SAC: the SAC row trained alike):")
+BEYOND_NOTE = ("Beyond the paper (white-box by nature: they score through the agent's own T). Worst: the paper's "
+               "attacks, from above; Worst of all: per episode, the lowest return over every attack run, averaged:")
 Rows = dict[str, dict[str, list[float]]]  # method -> column -> one value per run
+Cells = dict[str, dict[str, dict[str, float]]]  # method -> column -> named numbers ({"mean", "std"}, ...)
 
 
 @dataclass(frozen=True)
 class Setting:
-    """What one table is about: environment, threat model, eps and the evaluation settings."""
+    """What one table is about: environment, threat model, eps and the evaluation settings (no attack budget:
+    that is a column's)."""
 
     env: str
     threat: str
@@ -54,18 +81,52 @@ class Setting:
 
     @property
     def heading(self) -> str:
-        extra = {k: v for k, v in json.loads(self.options).items() if DEFAULT_OPTIONS.get(k) != v}
-        tag = "; " + ", ".join(f"{k}={v}" for k, v in sorted(extra.items())) if extra else ""
-        return f"{self.env}, {self.threat}-box, eps = {self.eps:g}, {self.episodes} episodes{tag}"
+        words = option_words(json.loads(self.options))
+        return f"{self.env}, {self.threat}-box, eps = {self.eps:g}, {self.episodes} episodes{words}"
+
+    @property
+    def paper_protocol(self) -> bool:
+        """Evaluated as the paper: its 10-step PGD, the default seed, whole episodes."""
+        return json.loads(self.options) == DEFAULT_OPTIONS
+
+
+def option_words(options: dict[str, Any]) -> str:
+    """The evaluation settings that depart from the paper's, in words: "; PGD: 50 steps, 2 restarts, keep-best"."""
+    words = []
+    pgd = options.get("attack_options") or {}
+    if pgd:
+        words.append("PGD: " + ", ".join(pgd_word(k, v) for k, v in sorted(pgd.items())))
+    if options.get("seed", DEFAULT_OPTIONS["seed"]) != DEFAULT_OPTIONS["seed"]:
+        words.append(f"evaluation seed {options['seed']}")
+    if options.get("max_steps") is not None:
+        words.append(f"at most {options['max_steps']} steps per episode")
+    words += [f"{k.replace('_', ' ')} {v}" for k, v in sorted(options.items()) if k not in DEFAULT_OPTIONS]
+    return "; " + "; ".join(words) if words else ""
+
+
+def pgd_word(key: str, value: Any) -> str:
+    if isinstance(value, bool):
+        return key.replace("_", "-") if value else "no " + key.replace("_", "-")
+    return PGD_WORDS.get(key, key.replace("_", " ") + " {}").format(value)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One evaluation of one run: its mean return and the per-episode returns (paired across a setting's arms)."""
+
+    mean: float
+    returns: tuple[float, ...]
 
 
 @dataclass
 class Results:
-    """The finished runs (hash -> row, config decoded, with a method label) and their evaluation cells."""
+    """The finished runs (hash -> row, config decoded, with a method label), their evaluation cells, and the
+    gray-box cells of white-box-only attacks left out (kept to be named)."""
 
     runs: dict[str, dict[str, Any]]
     evaluations: list[dict[str, Any]]
     certificates: list[dict[str, Any]] = field(default_factory=list)
+    excluded: list[dict[str, Any]] = field(default_factory=list)
 
 
 def load_results(store: Store, envs: Iterable[str] | None = None, seeds: Iterable[int] | None = None) -> Results:
@@ -82,7 +143,21 @@ def load_results(store: Store, envs: Iterable[str] | None = None, seeds: Iterabl
     for h, (label, order) in method_labels(runs).items():
         runs[h]["method"], runs[h]["order"] = label, order
     certificates = [c for c in store.certificates() if c["status"] == "done" and c["run"] in runs]
-    return Results(runs, evaluations, certificates)
+    excluded = [e for e in evaluations if e["threat"] == "gray" and white_only(e["attack"])]
+    kept = [e for e in evaluations if not (e["threat"] == "gray" and white_only(e["attack"]))]
+    return Results(runs, kept, certificates, excluded)
+
+
+@cache
+def white_only(attack: str) -> bool:
+    """Whether an attack has only a white-box form: not one of the paper's five, and its class does not declare
+    a gray-box one (Attack.threats); an attack no longer registered counts as white-box only."""
+    if attack in PAPER_ATTACKS or attack == NATURAL:
+        return False
+    try:
+        return "gray" not in getattr(attack_class(attack), "threats", ("white",))
+    except UsageError:
+        return True
 
 
 def require_present(what: str, wanted: Iterable | None, present: set, where: str) -> None:
@@ -149,69 +224,134 @@ def method_order(label: str, results: Results) -> tuple:
     return next(r["order"] for r in results.runs.values() if r["method"] == label)
 
 
-def run_cells(results: Results) -> dict[Setting, dict[str, dict[str, float]]]:
-    """Per setting: run -> attack -> mean return, with the run's natural return under NATURAL."""
-    means = {(e["run"], e["attack"], e["threat"], e["eps"], e["episodes"], e["options"]): e["mean"]
-             for e in results.evaluations}
-    tables: dict[Setting, dict[str, dict[str, float]]] = {}
-    for (run, attack, threat, eps, episodes, options), mean in sorted(means.items()):
-        if attack != NATURAL:
+def column_key(attack: str, options: dict[str, Any]) -> str:
+    """A table column: the attack, or "robust-sarsa@0.25" for a learned attack below its full training budget."""
+    budget = options.get("budget", FULL_BUDGET)
+    return f"{attack}@{budget:g}" if attack in LEARNED and budget != FULL_BUDGET else attack
+
+
+def family(column: str) -> str:
+    """The attack a column evaluates, whatever its budget."""
+    return column.split("@")[0]
+
+
+def run_cells(results: Results) -> dict[Setting, dict[str, dict[str, Cell]]]:
+    """Per setting: run -> column -> cell, with the run's natural return under NATURAL; an attack whose training
+    has no budget counts once, at the full budget where it was run at several (the same arm)."""
+    cells: dict[tuple, Cell] = {}
+    for e in sorted(results.evaluations, key=lambda e: json.loads(e["options"]).get("budget", FULL_BUDGET)):
+        options = json.loads(e["options"])
+        rest = canonical({k: v for k, v in options.items() if k != "budget"})
+        key = (e["run"], column_key(e["attack"], options), e["threat"], e["eps"], e["episodes"], rest)
+        cells[key] = Cell(e["mean"], tuple(e["returns"]))
+    tables: dict[Setting, dict[str, dict[str, Cell]]] = {}
+    for (run, column, threat, eps, episodes, options), cell in sorted(cells.items(), key=lambda kv: kv[0]):
+        if column != NATURAL:
             setting = Setting(results.runs[run]["env"], threat, eps, episodes, options)
-            tables.setdefault(setting, {}).setdefault(run, {})[attack] = mean
+            tables.setdefault(setting, {}).setdefault(run, {})[column] = cell
     for setting, per_run in tables.items():
-        for run, cells in per_run.items():
-            natural = means.get((run, NATURAL, "none", 0.0, setting.episodes, setting.options))
+        for run, row in per_run.items():
+            natural = cells.get((run, NATURAL, "none", 0.0, setting.episodes, setting.options))
             if natural is not None:
-                cells[NATURAL] = natural
+                row[NATURAL] = natural
     return {s: tables[s] for s in sorted(tables, key=lambda s: (s.env, s.threat, s.eps, s.episodes, s.options))}
+
+
+def paired_worst(row: dict[str, Cell], columns: Iterable[str]) -> float:
+    """Per episode the lowest return over the columns' attacks (the same episode seeds), averaged over episodes."""
+    returns = np.array([row[c].returns for c in columns], dtype=float)
+    return float(returns.min(axis=0).mean())
+
+
+def paper_cells(results: Results, per_run: dict[str, dict[str, Cell]]) -> dict[str, dict[str, float]]:
+    """The runs of one setting that are complete: with their natural return and every paper attack any run has
+    there, at some budget (a grid stopped half-way shows its finished runs); plus worst-of where it was run,
+    and their Average, Worst and Worst (paired) over the attack columns every run of their row has (so a
+    row's seeds average alike; a column only some of them have is shown, and says so)."""
+    families = {family(c) for row in per_run.values() for c in row if family(c) in PAPER_ATTACKS}
+    complete = [run for run, row in per_run.items()
+                if NATURAL in row and families and {family(c) for c in row if family(c) in PAPER_ATTACKS} == families]
+    out = {}
+    for runs in row_runs(results, complete).values():
+        common = set.intersection(*(set(per_run[r]) for r in runs))
+        for run in runs:
+            row = per_run[run]
+            own = sorted((c for c in row if family(c) in PAPER_ATTACKS), key=column_rank)
+            shared = [c for c in own if c in common]
+            basis = shared if {family(c) for c in shared} == families else own
+            protocol_cells = [row[NATURAL].mean] + [row[full_or_best(a, basis)].mean for a in sorted(families)]
+            cells = {c: row[c].mean for c in [NATURAL, *own, *([WORST_OF] if WORST_OF in row else [])]}
+            cells.update({"average": float(np.mean(protocol_cells)), WORST: min(row[a].mean for a in basis),
+                          WORST_PAIRED: paired_worst(row, basis)})
+            out[run] = cells
+    return out
+
+
+def full_or_best(attack: str, columns: list[str]) -> str:
+    """The column of attack the paper protocol's Average uses: its full budget, else the largest budget run."""
+    mine = [c for c in columns if family(c) == attack]
+    return attack if attack in mine else max(mine, key=lambda c: float(c.split("@")[1]))
+
+
+def every_attack(results: Results, per_run: dict[str, dict[str, Cell]], runs: Iterable[str]) -> dict[str, list[str]]:
+    """Run -> the attack columns every run of its row has (Worst of all pairs over these)."""
+    out = {}
+    for group in row_runs(results, runs).values():
+        common = set.intersection(*(set(per_run[r]) for r in group)) - {NATURAL}
+        out.update({run: sorted(common, key=column_rank) for run in group})
+    return out
+
+
+def beyond_cells(results: Results, per_run: dict[str, dict[str, Cell]]) -> dict[str, dict[str, float]]:
+    """The complete runs with an attack beyond the paper's five (worst-of aside, which has its column in the
+    main table): those attacks' means, the paper attacks' Worst, and Worst of all (paired, every attack)."""
+    complete = paper_cells(results, per_run)
+    attacks = every_attack(results, per_run, complete)
+    out = {}
+    for run, cells in complete.items():
+        row = per_run[run]
+        shown = [c for c in row if c not in (NATURAL, WORST_OF) and family(c) not in PAPER_ATTACKS]
+        if shown:
+            out[run] = {**{c: row[c].mean for c in shown}, WORST: cells[WORST],
+                        WORST_OF_ALL: paired_worst(row, attacks[run])}
+    return out
+
+
+def row_runs(results: Results, runs: Iterable[str]) -> dict[str, list[str]]:
+    """Method row label -> its runs, rows in the paper's order."""
+    out: dict[str, list[str]] = {}
+    for run in sorted(runs, key=lambda h: (method_order(results.runs[h]["method"], results), h)):
+        out.setdefault(results.runs[run]["method"], []).append(run)
+    return out
 
 
 def by_method(results: Results, per_run: dict[str, dict[str, float]]) -> Rows:
     """Runs' cells grouped into method rows (paper order), one value per run in each column."""
     rows: Rows = {}
-    for run in sorted(per_run, key=lambda h: (method_order(results.runs[h]["method"], results), h)):
-        row = rows.setdefault(results.runs[run]["method"], {})
-        for column, value in per_run[run].items():
-            row.setdefault(column, []).append(value)
+    for method, runs in row_runs(results, per_run).items():
+        row = rows.setdefault(method, {})
+        for run in runs:
+            for column, value in per_run[run].items():
+                row.setdefault(column, []).append(value)
     return rows
 
 
-def paper_cells(per_run: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
-    """The runs of one setting that are complete: with their natural return and every paper attack any
-    run has there (a grid stopped half-way shows its finished runs); plus their Average and Worst."""
-    attacks = sorted({a for cells in per_run.values() for a in cells if a in PAPER_ATTACKS}, key=column_rank)
-    complete = {}
-    for run, cells in per_run.items():
-        if NATURAL in cells and attacks and all(a in cells for a in attacks):
-            attacked = [cells[a] for a in attacks]
-            complete[run] = {NATURAL: cells[NATURAL], **{a: cells[a] for a in attacks},
-                             "average": float(np.mean([cells[NATURAL], *attacked])), "worst": min(attacked)}
-    return complete
+def sac_references(results: Results, runs: Iterable[str]) -> dict[str, str]:
+    """Method row -> the SAC row trained alike (the same values of the settings SAC's rows differ in: steps,
+    norm_freeze, ...), for the rows that have one; a SAC row is its own reference."""
+    rows = row_runs(results, runs)
+    flats = {h: flat(results.runs[h]["config"]) for hs in rows.values() for h in hs}
+    sac = {m: hs for m, hs in rows.items() if all(base_method(results.runs[h]) == "SAC" for h in hs)}
+    keys = sorted({k for hs in sac.values() for h in hs for k in flats[h]
+                   if any(flats[g].get(k) != flats[h][k] for gs in sac.values() for g in gs)})
+    alike = {tuple(flats[hs[0]].get(k) for k in keys): m for m, hs in sac.items()}
+    return {m: alike[key] for m, hs in rows.items() if (key := tuple(flats[hs[0]].get(k) for k in keys)) in alike}
 
 
-def score_rows(results: Results) -> dict[Setting, Rows]:
-    """Per setting: method -> column -> per-run mean returns (natural, the paper's attacks, average, worst)."""
-    tables = {setting: paper_cells(per_run) for setting, per_run in run_cells(results).items()}
-    return {setting: by_method(results, runs) for setting, runs in tables.items() if runs}
-
-
-def adaptive_rows(results: Results) -> dict[Setting, Rows]:
-    """Per setting: the complete runs with an adaptive attack, next to the paper attacks' Worst on them,
-    and "Worst of all" attacks: a gap between the two is what the gradient and learned attacks missed."""
-    out: dict[Setting, Rows] = {}
-    for setting, per_run in run_cells(results).items():
-        rows = {}
-        for run, cells in paper_cells(per_run).items():
-            adaptive = {a: v for a, v in per_run[run].items() if a in ADAPTIVE_ATTACKS}
-            if adaptive:
-                rows[run] = {"worst": cells["worst"], **adaptive, "worst-of-all": min(cells["worst"], *adaptive.values())}
-        if rows:
-            out[setting] = by_method(results, rows)
-    return out
-
-
-def column_rank(column: str) -> tuple[int, str]:
-    return (ORDER.index(column) if column in ORDER else len(ORDER), column)
+def column_rank(column: str) -> tuple[int, str, float]:
+    """Paper order, a learned attack's reduced-budget column after its full one."""
+    base, _, budget = column.partition("@")
+    return (ORDER.index(base) if base in ORDER else len(ORDER), base, -float(budget or FULL_BUDGET))
 
 
 def columns_of(rows: Rows) -> list[str]:
@@ -219,33 +359,309 @@ def columns_of(rows: Rows) -> list[str]:
     return sorted(present, key=column_rank)
 
 
-def mean_std(rows: Rows) -> dict[str, dict[str, Score]]:
-    """Mean and std over seeds per cell (`seed_score`: no std for a single seed)."""
-    return {m: {c: seed_score(v) for c, v in cells.items()} for m, cells in rows.items()}
+def seeds_label(label: str, n: int) -> str:
+    """A row label with its number of seeds: "SAC (3 seeds)", "SAC-TIRL-BDR (bin_width=0.1, 3 seeds)"."""
+    seeds = f"{n} seed{'s' if n > 1 else ''}"
+    return f"{label[:-1]}, {seeds})" if label.endswith(")") else f"{label} ({seeds})"
 
 
-def bootstrap_ci(values: list[float]) -> Score | None:
-    """95% percentile-bootstrap CI of the mean over seeds (None for fewer than 2 seeds)."""
-    from scipy.stats import bootstrap
 
-    if len(values) < 2:
-        return None
-    if len(set(values)) == 1:
-        return values[0], values[0]
-    res = bootstrap((np.asarray(values),), np.mean, n_resamples=BOOTSTRAP_RESAMPLES, method="percentile",
-                    rng=np.random.default_rng(BOOTSTRAP_SEED))
-    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+class Intervals:
+    """The 95% CIs of the mean (and IQMs) of every multi-seed cell of a report, computed in one rliable call per
+    seed count (one bootstrap over a matrix of all cells: fast, and the same cell gets the same CI in every table)."""
+
+    def __init__(self, samples: Iterable[tuple[float, ...]]):
+        unique = sorted({tuple(s) for s in samples if len(s) > 1})
+        self.mean: dict[tuple[float, ...], tuple[float, float]] = {}
+        self.iqm: dict[tuple[float, ...], tuple[float, float, float]] = {}
+        for n in sorted({len(s) for s in unique}):
+            group = [s for s in unique if len(s) == n]
+            self.mean.update(zip(group, mean_cis(group)))
+            self.iqm.update(zip(group, iqm_cis(group)))
+
+    def of(self, values: list[float]) -> tuple[float, float] | None:
+        return self.mean.get(tuple(values))
 
 
-def ci_rows(rows: Rows) -> dict[str, dict[str, Score]]:
-    out: dict[str, dict[str, Score]] = {}
+def score_cells(rows: Rows) -> Cells:
+    """Mean and std over seeds per cell (std NaN for a single seed), with its seed count where fewer of the row's
+    seeds have it."""
+    out: Cells = {}
     for method, cells in rows.items():
-        out[method] = {c: ci for c, v in cells.items() if (ci := bootstrap_ci(v)) is not None}
+        n = max(map(len, cells.values()))
+        out[method] = {c: {**dict(zip(("mean", "std"), seed_score(v))), **({"seeds": len(v)} if len(v) < n else {})}
+                       for c, v in cells.items()}
     return out
 
 
-def format_ci(score: Score, digits: int) -> str:
-    return f"[{score[0]:.{digits}f}, {score[1]:.{digits}f}]"
+def ci_cells(rows: Rows, intervals: Intervals) -> Cells:
+    return {m: {c: {"low": ci[0], "high": ci[1]} for c, v in cells.items() if (ci := intervals.of(v)) is not None}
+            for m, cells in rows.items()}
+
+
+def separated_best(rows: Rows, intervals: Intervals) -> set[tuple[str, str]]:
+    """(method, column) of each column's best mean whose CI lies above every other row's CI (a single seed's
+    value counts as a point)."""
+    bold = set()
+    for column in columns_of(rows):
+        means = {m: float(np.mean(cells[column])) for m, cells in rows.items() if column in cells}
+        best = max(means, key=means.get) if len(means) > 1 else None
+        ci = intervals.of(rows[best][column]) if best else None
+        others = [intervals.of(rows[m][column]) or (means[m], means[m]) for m in means if m != best]
+        if ci is not None and all(separated(ci, other) for other in others):
+            bold.add((best, column))
+    return bold
+
+
+def stats_cells(rows: Rows, references: dict[str, str], intervals: Intervals) -> Cells:
+    """Per row: the IQM [95% CI] of Average and Worst (paired), and the probability of improvement over its SAC row."""
+    out: Cells = {}
+    for method, cells in rows.items():
+        row = out.setdefault(method, {})
+        for column in ("average", WORST_PAIRED):
+            if (iqm := intervals.iqm.get(tuple(cells[column]))) is not None:
+                row[f"iqm:{column}"] = dict(zip(("iqm", "low", "high"), iqm))
+            sac = references.get(method)
+            if sac is not None and sac != method:
+                row[f"poi:{column}"] = {"p": improvement_probability(cells[column], rows[sac][column])}
+    return out
+
+
+@dataclass
+class Table:
+    """One table of the report: its section and setting, the sentence above it, rows of named numbers."""
+
+    section: str
+    title: str
+    note: str
+    cells: Cells
+    columns: list[str]
+    digits: int
+    bold: set[tuple[str, str]] = field(default_factory=set)
+
+
+@dataclass
+class Heading:
+    text: str
+    level: int
+
+
+Block = Table | Heading
+
+
+def format_cell(cell: dict[str, Any], digits: int) -> str:
+    """mean ± std, [low, high], IQM [low, high], a probability, or text."""
+    if "text" in cell:
+        return cell["text"]
+    if "p" in cell:
+        return f"{cell['p']:.2f}"
+    if "iqm" in cell:
+        return f"{cell['iqm']:.{digits}f} [{cell['low']:.{digits}f}, {cell['high']:.{digits}f}]"
+    if "low" in cell:
+        return f"[{cell['low']:.{digits}f}, {cell['high']:.{digits}f}]"
+    seeds = f" ({cell['seeds']} seed{'s' if cell['seeds'] > 1 else ''})" if "seeds" in cell else ""
+    return format_score((cell["mean"], cell.get("std", math.nan)), digits) + seeds
+
+
+def quoted_cells(rows: dict[str, dict[str, tuple[float, float]]]) -> Cells:
+    return {m: {c: {"mean": s[0], "std": s[1]} for c, s in cells.items()} for m, cells in rows.items()}
+
+
+@dataclass
+class Report:
+    """Everything the tables show, computed once: per setting the complete runs' cells and the beyond-paper
+    cells, the summary lines, and the CIs of every multi-seed cell."""
+
+    results: Results
+    cells: dict[Setting, dict[str, dict[str, Cell]]]
+    complete: dict[Setting, dict[str, dict[str, float]]]
+    beyond: dict[Setting, dict[str, dict[str, float]]]
+    summary: dict[str, "Summary"]
+    intervals: Intervals
+
+    @classmethod
+    def of(cls, results: Results) -> "Report":
+        cells = run_cells(results)
+        complete = {s: c for s, per_run in cells.items() if (c := paper_cells(results, per_run))}
+        beyond = {s: b for s, per_run in cells.items() if (b := beyond_cells(results, per_run))}
+        summary = summaries(results, cells, complete)
+        tables = [by_method(results, t) for t in (*complete.values(), *beyond.values())]
+        tables += [s.rows for s in summary.values()]
+        samples = [tuple(v) for rows in tables for row in rows.values() for v in row.values()]
+        return cls(results, cells, complete, beyond, summary, Intervals(samples))
+
+
+@dataclass
+class Summary:
+    """One environment's summary at the paper's eps: per method its clean return, paper-protocol Averages,
+    worst of all (white-box), and what that worst comes from; rows by method label, per-run values."""
+
+    env: str
+    eps: float
+    episodes: int
+    rows: Rows
+    steps: dict[str, int]
+    worst_from: dict[str, str]
+    references: dict[str, str]
+    budgets: set[float]
+
+
+def summary_setting(env: str, threat: str, complete: dict[Setting, Any]) -> Setting | None:
+    """The paper-protocol setting of env under threat at its preset eps, with the most episodes (None if not run)."""
+    try:
+        eps = preset(env).attack_eps
+    except UsageError:
+        return None
+    found = [s for s in complete if (s.env, s.threat, s.eps) == (env, threat, eps) and s.paper_protocol]
+    return max(found, key=lambda s: s.episodes, default=None)
+
+
+def summaries(results: Results, cells: dict[Setting, dict[str, dict[str, Cell]]],
+              complete: dict[Setting, dict[str, dict[str, float]]]) -> dict[str, Summary]:
+    """Per environment with a paper-protocol table at its preset eps: the summary lines."""
+    out = {}
+    for env in sorted({s.env for s in complete}):
+        gray, white = summary_setting(env, "gray", complete), summary_setting(env, "white", complete)
+        if gray is None and white is None:
+            continue
+        per_run: dict[str, dict[str, float]] = {}
+        worst_from: dict[str, set[str]] = {}
+        for threat, setting in (("gray", gray), ("white", white)):
+            attacks = every_attack(results, cells[setting], complete[setting]) if setting else {}
+            for run, row in complete.get(setting, {}).items():
+                mine = per_run.setdefault(run, {})
+                mine.setdefault("natural-gray", row[NATURAL])
+                mine[f"average-{threat}"] = row["average"]
+                if threat == "white":
+                    full = cells[setting][run]
+                    worst_of = WORST_OF in attacks[run]
+                    mine["worst-of-all-white"] = full[WORST_OF].mean if worst_of else paired_worst(full, attacks[run])
+                    source = "worst-of" if worst_of else f"paired, {len(attacks[run])} attacks"
+                    worst_from.setdefault(results.runs[run]["method"], set()).add(source)
+        rows = by_method(results, per_run)
+        runs = row_runs(results, per_run)
+        budgets = {float(c.split("@")[1]) for s in (gray, white) if s for row in cells[s].values() for c in row
+                   if "@" in c}
+        out[env] = Summary(env, (gray or white).eps, max(s.episodes for s in (gray, white) if s), rows,
+                           {m: results.runs[hs[0]]["config"]["steps"] for m, hs in runs.items()},
+                           {m: " / ".join(sorted(v)) for m, v in worst_from.items()},
+                           sac_references(results, per_run), budgets)
+    return out
+
+
+def clears(values: list[float] | None, reference: list[float] | None, intervals: Intervals) -> str:
+    """Whether a row's CI lies above its SAC row's: yes, no, or why it cannot say."""
+    if values is None or reference is None:
+        return "–"
+    ours, theirs = intervals.of(values), intervals.of(reference)
+    if ours is None or theirs is None:
+        return "n/a (1 seed)"
+    return "yes" if separated(ours, theirs) else "no"
+
+
+def summary_cells(summary: Summary, intervals: Intervals) -> Cells:
+    """The summary lines as table cells: numbers as mean ± std, words for the rest."""
+    out: Cells = {}
+    for method, cells in summary.rows.items():
+        n = max(len(v) for v in cells.values())
+        row = {"seeds": {"text": str(n)}, "steps": {"text": f"{summary.steps[method]:.0e}".replace("e+0", "e")}}
+        row.update({c: dict(zip(("mean", "std"), seed_score(v))) for c, v in cells.items()})
+        if method in summary.worst_from:
+            row["worst-of-all-from"] = {"text": summary.worst_from[method]}
+        sac = summary.references.get(method)
+        if sac is not None and sac != method:
+            verdicts = {what: clears(cells.get(c), summary.rows[sac].get(c), intervals)
+                        for what, c in (("average", "average-gray"), ("worst", "worst-of-all-white"))}
+            alike = len(set(verdicts.values())) == 1 and "n/a" in verdicts["average"]
+            text = verdicts["average"] if alike else ", ".join(f"{k}: {v}" for k, v in verdicts.items())
+            row["clears-sac"] = {"text": text}
+        out[method] = row
+    return out
+
+
+SUMMARY_COLUMNS = ["seeds", "steps", "natural-gray", "average-gray", "average-white", "worst-of-all-white",
+                   "worst-of-all-from", "clears-sac"]
+SUMMARY_TITLE = "Summary (at each environment's paper eps, the paper's PGD settings; mean ± std over seeds)"
+SUMMARY_NOTE = ("Average: Natural and the paper's five attacks, as the paper. Worst of all: white-box, the per-state "
+                "worst-of attack where it was run, else per episode the lowest return over every attack run "
+                "(adaptive ones included), averaged. CI above SAC's: whether the 95% CI of the gray-box Average "
+                "and of Worst of all lies wholly above the SAC row trained alike.")
+
+
+def summary_blocks(report: Report) -> list[Block]:
+    blocks: list[Block] = [Heading(SUMMARY_TITLE, 2)]
+    if report.results.excluded:
+        blocks.append(Heading(excluded_note(report.results), 0))
+    for env, summary in report.summary.items():
+        budget = (f"; RS and PA-AD at {', '.join(f'{b:g}' for b in sorted(summary.budgets))} of their training "
+                  f"budget where the full one was not run" if summary.budgets else "")
+        title = f"{env}, eps = {summary.eps:g}, {summary.episodes} episodes{budget}"
+        cells = summary_cells(summary, report.intervals)
+        columns = [c for c in SUMMARY_COLUMNS if any(c in row for row in cells.values())]
+        digits = digits_for({m: {c: (s["mean"], 0.0) for c, s in row.items() if "mean" in s} for m, row in cells.items()})
+        blocks += [Heading(title, 3), Table("summary", title, "", cells, columns, digits)]
+    if report.summary:
+        blocks.insert(1, Heading(SUMMARY_NOTE, 0))
+    return blocks
+
+
+def excluded_note(results: Results) -> str:
+    attacks = sorted({e["attack"] for e in results.excluded})
+    return (f"Left out: {len(results.excluded)} gray-box cells of white-box-only attacks ({', '.join(attacks)}) in "
+            "the database; they score through the agent's own T, so they have no gray-box form.")
+
+
+def setting_blocks(report: Report, setting: Setting, paper: bool) -> list[Block]:
+    """One setting: its score table, the paper's beside it, CIs, rliable statistics, and the beyond-paper table."""
+    results, intervals, title = report.results, report.intervals, setting.heading
+    base = by_method(results, report.complete[setting])
+    label = {m: seeds_label(m, len(cells[NATURAL])) for m, cells in base.items()}
+    rows = {label[m]: cells for m, cells in base.items()}
+    columns = columns_of(rows)
+    scores = score_cells(rows)
+    digits = digits_for({m: {c: (s["mean"], 0.0) for c, s in row.items()} for m, row in scores.items()})
+    blocks: list[Block] = [Heading(title, 3), Table("results", title, "", scores, columns, digits,
+                                                     separated_best(rows, intervals))]
+    families = {family(c) for c in columns}
+    quotable = [c for c in ORDER if (c in PAPER_COLUMNS and c in families) or c in ("average", WORST)]
+    scope = "" if set(PAPER_ATTACKS) <= families else "; its Average and Worst over all its attacks"
+    for quoted in PAPER.get((setting.env, setting.threat, setting.eps), []) if paper and setting.paper_protocol else []:
+        note = f"The paper, {quoted.name} ({protocol(setting.env)}; its numbers, not ours{scope}):"
+        blocks.append(Table("paper", title, note, quoted_cells(quoted.rows), quotable, digits,
+                            bold_cells(quoted.rows, quotable)))
+    if any(len(cells[NATURAL]) > 1 for cells in rows.values()):  # a CI needs two seeds or more
+        references = {label[m]: label[s] for m, s in sac_references(results, report.complete[setting]).items()}
+        stats = stats_cells(rows, references, intervals)
+        blocks += [Table("ci", title, CI_NOTE, ci_cells(rows, intervals), columns, digits),
+                   Table("statistics", title, STATS_NOTE, stats, columns_of(stats), digits)]
+    if setting in report.beyond:
+        found = {seeds_label(m, len(cells[WORST])): cells
+                 for m, cells in by_method(results, report.beyond[setting]).items()}
+        blocks.append(Table("beyond", title, BEYOND_NOTE, score_cells(found), columns_of(found), digits,
+                            separated_best(found, intervals)))
+    return blocks
+
+
+def report_blocks(results: Results, paper: bool = False, summary_only: bool = False) -> list[Block]:
+    """The report as headings and tables: the summary, then (unless summary_only) every setting's tables, the
+    cost tables and the certificates."""
+    report = Report.of(results)
+    blocks = summary_blocks(report)
+    if summary_only:
+        return blocks
+    blocks += [Heading(SCORE_TITLE, 2), Heading(COLUMNS_NOTE, 0)]
+    for setting in report.complete:
+        blocks += setting_blocks(report, setting, paper)
+    blocks.append(Heading("Computational cost (training hours per 1e6 steps; evaluation seconds per 50 episodes)", 2))
+    for env, rows in cost_rows(results).items():
+        blocks += [Heading(env, 3), Table("cost", env, "", score_cells(rows), columns_of_cost(rows), 2)]
+    certificates = certificate_rows(results)
+    if certificates:
+        blocks.append(Heading("Certified steps (exact BDR/VQ certificates along clean evaluation episodes)", 2))
+    for env, rows in certificates.items():
+        labelled = {seeds_label(m, len(next(iter(cells.values())))): cells for m, cells in rows.items()}
+        blocks += [Heading(env, 3), Table("certificates", env, "", score_cells(labelled), columns_of(labelled), 3)]
+    return blocks
 
 
 def cost_rows(results: Results) -> dict[str, Rows]:
@@ -257,7 +673,8 @@ def cost_rows(results: Results) -> dict[str, Rows]:
             per_run.setdefault(r["env"], {}).setdefault(h, {})[TRAIN_COST] = [1e6 / r["steps_per_s"] / 3600]
     for e in (e for e in results.evaluations if not json.loads(e["options"]).get("attack_options")):
         env = results.runs[e["run"]]["env"]
-        per_run.setdefault(env, {}).setdefault(e["run"], {}).setdefault(e["attack"], []).append(
+        column = column_key(e["attack"], json.loads(e["options"]))
+        per_run.setdefault(env, {}).setdefault(e["run"], {}).setdefault(column, []).append(
             e["wall_s"] / e["episodes"] * 50)
     out: dict[str, Rows] = {}
     for env in sorted(per_run):
@@ -280,96 +697,115 @@ def certificate_rows(results: Results) -> dict[str, Rows]:
     return {env: by_method(results, per_run) for env, per_run in sorted(per_env.items())}
 
 
-def latex_escape(text: str) -> str:
-    for plain, tex in (("\\", r"\textbackslash{}"), ("_", r"\_"), ("&", r"\&"), ("%", r"\%"), ("±", r"$\pm$")):
-        text = text.replace(plain, tex)
-    return text
-
-
-def latex_table(rows: dict[str, dict[str, Score]], columns: list[str], digits: int, fmt=format_score,
-                highlight: bool = True) -> str:
-    """The same table as tirl.table.markdown_table, as a LaTeX tabular (booktabs)."""
-    bold = bold_cells(rows, columns) if highlight else set()
-    header = " & ".join(["Method", *(latex_escape(LABELS.get(c, COST_LABELS.get(c, c))) for c in columns)])
-    lines = [r"\begin{tabular}{l" + "r" * len(columns) + "}", r"\toprule", header + r" \\", r"\midrule"]
-    for method, cells in rows.items():
-        text = [fmt(cells[c], digits).replace("±", r"$\pm$") if c in cells else "--" for c in columns]
-        text = [rf"\textbf{{{t}}}" if (method, c) in bold else t for t, c in zip(text, columns)]
-        lines.append(" & ".join([latex_escape(method), *text]) + r" \\")
-    return "\n".join([*lines, r"\bottomrule", r"\end{tabular}"])
-
-
-def table(rows: dict[str, dict[str, Score]], columns: list[str], fmt_name: str, digits: int,
-          fmt=format_score, highlight: bool = True) -> str:
-    if fmt_name == "latex":
-        return latex_table(rows, columns, digits, fmt, highlight)
-    labelled = {m: {COST_LABELS.get(c, c): s for c, s in cells.items()} for m, cells in rows.items()}
-    return markdown_table(labelled, [COST_LABELS.get(c, c) for c in columns], digits, fmt, highlight)
-
-
-def heading(text: str, level: int, fmt_name: str) -> str:
-    if fmt_name == "latex":
-        return ("\\section*{" if level == 2 else "\\subsection*{") + latex_escape(text) + "}"
-    return "#" * level + " " + text
-
-
-def with_seeds(label: str, n: int) -> str:
-    """A row label with its number of seeds: "SAC (3 seeds)", "SAC-TIRL-BDR (bin_width=0.1, 3 seeds)"."""
-    seeds = f"{n} seed{'s' if n > 1 else ''}"
-    return f"{label[:-1]}, {seeds})" if label.endswith(")") else f"{label} ({seeds})"
-
-
-def render(results: Results, fmt_name: str = "md", paper: bool = False) -> str:
-    """The whole report as Markdown or LaTeX text; with paper, the paper's table under each of ours."""
-    parts = [heading("Results (mean ± std over seeds; bold: within 5% of the column's best)", 2, fmt_name)]
-    adaptive = adaptive_rows(results)
-    for setting, rows in score_rows(results).items():
-        rows = {with_seeds(m, len(cells[NATURAL])): cells for m, cells in rows.items()}
-        columns = columns_of(rows)
-        scores = mean_std(rows)
-        digits = digits_for(scores)
-        parts.append(heading(setting.heading, 3, fmt_name))
-        parts.append(table(scores, columns, fmt_name, digits))
-        quotable = paper and not json.loads(setting.options)["attack_options"]  # the paper's PGD settings only
-        scope = "" if set(PAPER_ATTACKS) <= set(columns) else "; its Average and Worst over all its attacks"
-        for quoted in PAPER.get((setting.env, setting.threat, setting.eps), []) if quotable else []:
-            parts.append(f"The paper, {quoted.name} ({protocol(setting.env)}; its numbers, not ours{scope}):")
-            parts.append(table(quoted.rows, [c for c in columns if c in ORDER], fmt_name, digits))
-        if any(len(cells[NATURAL]) > 1 for cells in rows.values()):  # a CI needs two seeds or more
-            parts.append("95% bootstrap CI of the mean over seeds:" if fmt_name == "md"
-                         else r"\par 95\% bootstrap CI of the mean over seeds:\par")
-            parts.append(table(ci_rows(rows), columns, fmt_name, digits, format_ci, highlight=False))
-        if setting in adaptive:
-            parts.append(ADAPTIVE_NOTE if fmt_name == "md" else rf"\par {latex_escape(ADAPTIVE_NOTE)}\par")
-            found = {with_seeds(m, len(cells["worst"])): cells for m, cells in adaptive[setting].items()}
-            parts.append(table(mean_std(found), columns_of(found), fmt_name, digits))
-    parts.append(heading("Computational cost (training hours per 1e6 steps; evaluation seconds per 50 episodes)",
-                         2, fmt_name))
-    for env, rows in cost_rows(results).items():
-        parts.append(heading(env, 3, fmt_name))
-        parts.append(table(mean_std(rows), columns_of_cost(rows), fmt_name, 2, highlight=False))
-    certificates = certificate_rows(results)
-    if certificates:
-        parts.append(heading("Certified steps (exact BDR/VQ certificates along clean evaluation episodes)", 2,
-                             fmt_name))
-    for env, rows in certificates.items():
-        parts.append(heading(env, 3, fmt_name))
-        labelled = {with_seeds(m, len(next(iter(cells.values())))): cells for m, cells in rows.items()}
-        parts.append(table(mean_std(labelled), columns_of(labelled), fmt_name, 3, highlight=False))
-    return "\n\n".join(parts) + "\n"
-
-
 def columns_of_cost(rows: Rows) -> list[str]:
     present = {c for cells in rows.values() for c in cells}
     return ([TRAIN_COST] if TRAIN_COST in present else []) + sorted(present - {TRAIN_COST}, key=column_rank)
 
 
+def label_of(column: str) -> str:
+    return REPORT_LABELS.get(column) or column_label(column)
+
+
+def latex_escape(text: str) -> str:
+    for plain, tex in (("\\", r"\textbackslash{}"), ("_", r"\_"), ("&", r"\&"), ("%", r"\%"), ("±", r"$\pm$"),
+                       ("≥", r"$\geq$")):
+        text = text.replace(plain, tex)
+    return text
+
+
+def latex_table(t: Table) -> str:
+    """A table as a LaTeX tabular (booktabs)."""
+    header = " & ".join(["Method", *(latex_escape(label_of(c)) for c in t.columns)])
+    lines = [r"\begin{tabular}{l" + "r" * len(t.columns) + "}", r"\toprule", header + r" \\", r"\midrule"]
+    for method, cells in t.cells.items():
+        text = [latex_escape(format_cell(cells[c], t.digits)) if c in cells else "--" for c in t.columns]
+        text = [rf"\textbf{{{x}}}" if (method, c) in t.bold else x for x, c in zip(text, t.columns)]
+        lines.append(" & ".join([latex_escape(method), *text]) + r" \\")
+    return "\n".join([*lines, r"\bottomrule", r"\end{tabular}"])
+
+
+def markdown(t: Table) -> str:
+    labelled = {m: {label_of(c): s for c, s in cells.items()} for m, cells in t.cells.items()}
+    bold = {(m, label_of(c)) for m, c in t.bold}
+    return markdown_table(labelled, [label_of(c) for c in t.columns], t.digits, format_cell, bold=bold)
+
+
+def render_text(blocks: list[Block], fmt_name: str) -> str:
+    """Markdown or LaTeX: headings (level 0: a paragraph), each table under its note."""
+    parts = []
+    for block in blocks:
+        if isinstance(block, Heading):
+            parts.append(text_heading(block, fmt_name))
+            continue
+        if block.note:
+            parts.append(block.note if fmt_name == "md" else rf"\par {latex_escape(block.note)}\par")
+        parts.append(markdown(block) if fmt_name == "md" else latex_table(block))
+    return "\n\n".join(parts) + "\n"
+
+
+def text_heading(h: Heading, fmt_name: str) -> str:
+    if fmt_name == "md":
+        return "#" * h.level + " " + h.text if h.level else h.text
+    if h.level == 0:
+        return rf"\par {latex_escape(h.text)}\par"
+    return ("\\section*{" if h.level == 2 else "\\subsection*{") + latex_escape(h.text) + "}"
+
+
+def json_tables(blocks: list[Block]) -> list[dict[str, Any]]:
+    """Every table as a dict: section, title, note, columns (key and label), rows (method, cells of numbers)."""
+    return [{"section": t.section, "title": t.title, "note": t.note,
+             "columns": [{"key": c, "label": label_of(c)} for c in t.columns],
+             "rows": [{"method": m, "cells": {c: clean(cells[c]) for c in t.columns if c in cells},
+                       "bold": [c for c in t.columns if (m, c) in t.bold]} for m, cells in t.cells.items()]}
+            for t in blocks if isinstance(t, Table)]
+
+
+def clean(cell: dict[str, Any]) -> dict[str, Any]:
+    """A cell for JSON: NaN (an undefined std) as null."""
+    return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in cell.items()}
+
+
+CSV_FIELDS = ("section", "title", "method", "column", "label", "mean", "std", "low", "high", "iqm", "p", "text", "bold")
+
+
+def csv_text(blocks: list[Block]) -> str:
+    """Every table cell as one CSV line (long format), headed by CSV_FIELDS."""
+    out = io.StringIO()
+    writer = csv.DictWriter(out, CSV_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    for t in json_tables(blocks):
+        for row in t["rows"]:
+            for c in t["columns"]:
+                if c["key"] in row["cells"]:
+                    writer.writerow({"section": t["section"], "title": t["title"], "method": row["method"],
+                                     "column": c["key"], "label": c["label"], "bold": c["key"] in row["bold"],
+                                     **row["cells"][c["key"]]})
+    return out.getvalue()
+
+
+FORMATS = ("md", "latex", "json", "csv")
+
+
+def render(results: Results, fmt_name: str = "md", paper: bool = False, summary: bool = False) -> str:
+    """The whole report (or, with summary, its summary alone) as Markdown, LaTeX, JSON or CSV text; with paper,
+    the paper's table under each of ours."""
+    blocks = report_blocks(results, paper, summary)
+    if fmt_name == "json":
+        return json.dumps(json_tables(blocks), indent=1) + "\n"
+    if fmt_name == "csv":
+        return csv_text(blocks)
+    return render_text(blocks, fmt_name)
+
+
+SUFFIX = {"md": "md", "latex": "tex", "json": "json", "csv": "csv"}
+
+
 def write_report(results: Results, text: str, fmt_name: str, out: Path) -> list[Path]:
-    """report.md or report.tex, and the PNG plots, in out."""
+    """report.md (.tex, .json, .csv), and the PNG plots, in out."""
     from tirl.checkpoint import atomic_write
 
     out.mkdir(parents=True, exist_ok=True)
-    path = out / ("report.tex" if fmt_name == "latex" else "report.md")
+    path = out / f"report.{SUFFIX[fmt_name]}"
     atomic_write(path, lambda f: f.write(text.encode()))
     return [path, *ablation_plots(results, out), *training_plots(results, out)]
 
@@ -396,9 +832,9 @@ def ablation_series(results: Results) -> Series:
         for run, cells in per_run.items():
             for attack in cells.keys() - {NATURAL}:
                 line = lines.setdefault((setting.env, setting.threat, attack, run), {})
-                line[setting.eps] = cells[attack]
+                line[setting.eps] = cells[attack].mean
                 if NATURAL in cells:
-                    line[0.0] = cells[NATURAL]
+                    line[0.0] = cells[NATURAL].mean
     series: Series = {}
     for (env, threat, attack, run), line in sorted(lines.items()):
         if len(line.keys() - {0.0}) >= 2:
@@ -457,7 +893,7 @@ def training_curves(results: Results) -> dict[str, dict[str, dict[int, list[floa
 def curve_label(method: str, points: dict[int, list[float]]) -> str:
     """A training curve's legend entry with the seeds it averages: only runs whose directory (evals.jsonl) is
     at hand are drawn, which may be fewer than the tables' seeds."""
-    return with_seeds(method, max(map(len, points.values())))
+    return seeds_label(method, max(map(len, points.values())))
 
 
 def training_plots(results: Results, out: Path) -> list[Path]:

@@ -22,9 +22,12 @@ LABELS = {
     "codeword": "Codeword",  # the adaptive attacks (beyond the paper)
     "bin-flip": "Bin flip",
     "random-search": "Random search",
+    "min-q-strong": "Min Q (strong)",
+    "worst-of": "Worst-of",  # the per-state worst of all attacks (white-box)
     "average": "Average",
     "attack-average": "Attack avg",
     "worst": "Worst",
+    "worst-paired": "Worst (paired)",
     "worst-of-all": "Worst of all",
 }
 ORDER = tuple(LABELS)
@@ -69,6 +72,13 @@ def digits_for(rows: Mapping[str, Mapping[str, Score]]) -> int:
     return 0 if means and max(means) >= 100 else 2
 
 
+def column_label(column: str) -> str:
+    """A column's header: "Min Q", or "RS (budget 0.25)" for a learned attack below its full training budget."""
+    attack, _, budget = column.partition("@")
+    name = LABELS.get(attack, attack)
+    return f"{name} (budget {budget})" if budget else name
+
+
 def bold_cells(rows: Mapping[str, Mapping[str, Score]], columns: Sequence[str]) -> set[tuple[str, str]]:
     """(method, column) of every score near its column's best."""
     bold: set[tuple[str, str]] = set()
@@ -82,14 +92,16 @@ def bold_cells(rows: Mapping[str, Mapping[str, Score]], columns: Sequence[str]) 
 
 def markdown_table(rows: Mapping[str, Mapping[str, Score]], columns: Sequence[str] | None = None,
                    digits: int | None = None, fmt: Callable[[Score, int], str] = format_score,
-                   highlight: bool = True) -> str:
-    """A markdown table of method -> column -> (mean, std), bolding scores near each column's best."""
+                   highlight: bool = True, bold: set[tuple[str, str]] | None = None) -> str:
+    """A markdown table of method -> column -> (mean, std), bolding scores near each column's best (or the
+    (method, column) cells given as bold)."""
     if columns is None:
         present = {c for cells in rows.values() for c in cells}
         columns = [c for c in ORDER if c in present] + sorted(present - set(ORDER))
     digits = digits_for(rows) if digits is None else digits
-    bold = bold_cells(rows, columns) if highlight else set()
-    lines = ["| Method | " + " | ".join(LABELS.get(c, c) for c in columns) + " |",
+    if bold is None:
+        bold = bold_cells(rows, columns) if highlight else set()
+    lines = ["| Method | " + " | ".join(column_label(c) for c in columns) + " |",
              "|---|" + "---|" * len(columns)]
     for method, cells in rows.items():
         text = [fmt(cells[c], digits) if c in cells else "–" for c in columns]
