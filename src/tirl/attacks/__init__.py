@@ -1,4 +1,5 @@
-"""State attacks: the paper's five (Random, Action Diff, Min Q, Robust Sarsa, PA-AD), by CLI name.
+"""State attacks by CLI name: the paper's five (Random, Action Diff, Min Q, Robust Sarsa, PA-AD), the adaptive
+searches, and the strongest (Min Q under the strong PGD preset, the per-state worst of all of them).
 
 Each lives in its own module and is imported only when used (PA-AD pulls in Stable-Baselines3).
 """
@@ -17,13 +18,19 @@ PAPER_ATTACKS = {
     "robust-sarsa": "tirl.attacks.robust_sarsa:RobustSarsa",
     "pa-ad": "tirl.attacks.paad:PAAD",
 }
+LEARNED_ATTACKS = ("robust-sarsa", "pa-ad")  # trained per victim: AttackContext.budget scales their training
 # Beyond the paper: gradient-free searches through the agent's own T (white-box by nature).
 ADAPTIVE_ATTACKS = {
     "codeword": "tirl.attacks.codeword:CodewordAttack",
     "bin-flip": "tirl.attacks.bin_flip:BinFlip",
     "random-search": "tirl.attacks.random_search:RandomSearch",
 }
-ATTACKS = {**PAPER_ATTACKS, **ADAPTIVE_ATTACKS}
+# Beyond the paper: Min Q under the strong PGD preset, and the per-state worst of all (white-box by nature).
+STRONGEST_ATTACKS = {
+    "min-q-strong": "tirl.attacks.strong:MinQStrong",
+    "worst-of": "tirl.attacks.worst_of:WorstOf",
+}
+ATTACKS = {**PAPER_ATTACKS, **ADAPTIVE_ATTACKS, **STRONGEST_ATTACKS}
 
 
 def attack_class(name: str) -> type[Attack]:
@@ -38,5 +45,5 @@ def make_attack(name: str, eps: float, **options) -> Attack:
     return attack_class(name)(eps, **options)
 
 
-__all__ = ["ADAPTIVE_ATTACKS", "ATTACKS", "PAPER_ATTACKS", "Attack", "AttackContext", "BudgetViolation", "Victim",
-           "attack_class", "check_budget", "make_attack", "project"]
+__all__ = ["ADAPTIVE_ATTACKS", "ATTACKS", "LEARNED_ATTACKS", "PAPER_ATTACKS", "STRONGEST_ATTACKS", "Attack",
+           "AttackContext", "BudgetViolation", "Victim", "attack_class", "check_budget", "make_attack", "project"]

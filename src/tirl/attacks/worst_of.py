@@ -1,0 +1,96 @@
+"""Worst-of-all per state: every attack's proposal, and s itself, scored on the victim's critics; the worst is played.
+
+At each step the candidates are s, Min Q and Action Diff under the strong PGD setting (tirl.attacks.strong),
+Min Q with gradients that skip T (where T is not the identity), random search and, where T allows, bin-flip
+(BDR) or codeword (VQ). Every candidate passes the eps check and is scored by Min Q's objective on the real
+pipeline, min_i Q_i(s, tanh(mu(T(s~)))). Playing the lowest, the attack is never better for the agent than no
+attack or than any of its components on the same state, as the critics judge it (a lower Q is not always a
+lower return). Scoring through T makes it white-box by nature.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from tirl.attacks.base import Attack, AttackContext, Victim, check_budget
+from tirl.attacks.bin_flip import BinFlip
+from tirl.attacks.codeword import CodewordAttack
+from tirl.attacks.pgd import ActionDiff, GradientAttack, MinQ, PGDConfig, pgd_maximize
+from tirl.attacks.random_search import RandomSearch
+from tirl.attacks.search import SearchAttack
+from tirl.attacks.strong import STRONG_PGD, strong_step
+from tirl.errors import UsageError
+from tirl.transforms import Identity
+
+
+class WorstOf(SearchAttack):
+    """The most harmful of its components' proposals and s, per state; components keep strong defaults.
+
+    The gradient attacks' runs (Min Q, Action Diff, gray Min Q, each from 1 + pgd_restarts random starts)
+    go through one batched PGD, each run keeping its best iterate; all of them are candidates.
+    """
+
+    name = "worst-of"
+    threats = ("white",)
+
+    def __init__(self, eps: float, seed: int | None = None, pgd_steps: int = STRONG_PGD["steps"],
+                 pgd_restarts: int = STRONG_PGD["restarts"], search_samples: int = 32, search_iterations: int = 10,
+                 flip_beam: int = 4, codeword_candidates: int = 16):
+        super().__init__(eps, "min-q")
+        if pgd_restarts < 0:
+            raise UsageError(f"worst-of pgd_restarts must be >= 0, got {pgd_restarts}")
+        self.min_q = MinQ(eps, steps=pgd_steps, pre_squash=STRONG_PGD["pre_squash"])
+        self.action_diff = ActionDiff(eps, steps=pgd_steps, pre_squash=STRONG_PGD["pre_squash"])
+        self.pgd = PGDConfig(steps=pgd_steps, step_size=strong_step(eps, pgd_steps),
+                             keep_best=STRONG_PGD["keep_best"])
+        self.starts = pgd_restarts + 1
+        self.generator = torch.Generator().manual_seed(int(seed)) if seed is not None else None
+        self.searches: dict[str, Attack] = {
+            "random-search": RandomSearch(eps, samples=search_samples, iterations=search_iterations, seed=seed),
+            "bin-flip": BinFlip(eps, beam=flip_beam), "codeword": CodewordAttack(eps, candidates=codeword_candidates)}
+
+    def gradient_components(self, victim: Victim) -> dict[str, tuple[GradientAttack, Victim]]:
+        """Name -> (objective's attack, the victim's view it differentiates): gradients cross T (white-box);
+        'min-q-gray' is Min Q with gradients that skip T, left out where T is the identity (it equals Min Q)."""
+        white, gray = (dataclasses.replace(victim, threat=threat) for threat in ("white", "gray"))
+        chosen = {"min-q": (self.min_q, white), "action-diff": (self.action_diff, white)}
+        if not isinstance(victim.transform, Identity):
+            chosen["min-q-gray"] = (self.min_q, gray)
+        return chosen
+
+    def search_components(self, victim: Victim) -> dict[str, Attack]:
+        """The gradient-free searches that apply to this victim's T (bin-flip on BDR, codeword on VQ)."""
+        return {name: attack for name, attack in self.searches.items() if attack.applies_to(victim.transform.name)}
+
+    def prepare(self, victim: Victim, context: AttackContext) -> None:
+        for attack in self.search_components(victim).values():
+            attack.prepare(victim, context)
+
+    def candidates(self, victim: Victim, s: torch.Tensor) -> tuple[list[str], torch.Tensor]:
+        """Names and states (B, M, D) of the candidates: 'clean' (s itself) and every component's proposals."""
+        gradient = self.gradient_components(victim)
+        names = ["clean", *(name for name in gradient for _ in range(self.starts))]
+        states = [s[:, None], self.gradient_runs(s, list(gradient.values()))]
+        for name, attack in self.search_components(victim).items():
+            names.append(name)
+            states.append(attack(victim, s)[:, None])
+        return names, torch.cat(states, 1)
+
+    def gradient_runs(self, s: torch.Tensor, attacks: list[tuple[GradientAttack, Victim]]) -> torch.Tensor:
+        """(B, len(attacks) * starts, D): `starts` PGD runs of each attack's objective, all in one batch."""
+        tiled = s.repeat(self.starts, 1)  # start-major: row r * B + b is state b's run from start r
+        objectives = [attack.objective(view, tiled) for attack, view in attacks]
+
+        def objective(x: torch.Tensor) -> torch.Tensor:
+            return torch.cat([f(chunk) for f, chunk in zip(objectives, x.split(tiled.shape[0]))])
+
+        start = tiled.repeat(len(attacks), 1)
+        x = pgd_maximize(objective, start, self.eps, self.pgd, self.generator).detach()
+        check_budget(start, x, self.eps)
+        return x.reshape(len(attacks) * self.starts, s.shape[0], -1).transpose(0, 1)
+
+    def perturb(self, victim: Victim, s: torch.Tensor) -> torch.Tensor:
+        _, states = self.candidates(victim, s)
+        return self.pick(victim, s, states, torch.ones(states.shape[:2], dtype=torch.bool))
