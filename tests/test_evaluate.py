@@ -73,6 +73,7 @@ class Recorder(Attack):
 def test_learned_attacks_are_prepared_and_reset_and_a_null_attack_matches_the_clean_arm(tmp_path: Path,
                                                                                         monkeypatch) -> None:
     monkeypatch.setitem(ATTACKS, "recorder", f"{Recorder.__module__}:Recorder")
+    monkeypatch.setattr("tirl.evaluate.LEARNED_ATTACKS", ("recorder",))
     monkeypatch.setattr(Recorder, "calls", [])
     run = untrained_run(tmp_path / "run")
     settings = dataclasses.replace(QUICK, attacks=("recorder",), seed=7, budget=0.5)
@@ -84,6 +85,8 @@ def test_learned_attacks_are_prepared_and_reset_and_a_null_attack_matches_the_cl
     assert context.normalizer.frozen and prepares[0][3] == 7
     for arm in result.arms:
         assert arm.returns == result.natural.returns and arm.unchanged == 1 and arm.action_diff == 0
+        assert arm.column == "recorder@0.5"  # a learned attack below its full budget: its own column and file
+    assert (run / "evals" / "recorder-white-eps0.2-budget0.5.json").exists()
 
 
 def test_arms_are_written_as_json(tmp_path: Path) -> None:
@@ -93,6 +96,7 @@ def test_arms_are_written_as_json(tmp_path: Path) -> None:
     natural = json.loads((run / "evals" / "natural.json").read_text())
     assert saved["attack"] == "min-q" and saved["options"] == {"restarts": 1} and len(saved["returns"]) == 3
     assert saved["mean"] == pytest.approx(np.mean(saved["returns"])) and natural["attack"] == "natural"
+    assert saved["ms_per_step"] == pytest.approx(1e3 * saved["wall_s"] / sum(saved["lengths"]))  # its cost per step
     assert not list((run / "evals").glob(".*.tmp"))
 
 
@@ -142,6 +146,21 @@ def test_aggregate_is_mean_and_population_std_of_per_run_means() -> None:
     assert scores["average"] == pytest.approx(((2200 / 3 + 2000 / 3) / 2, (2200 / 3 - 2000 / 3) / 2))
     assert bdr.scores["worst"][0] == 950 and math.isnan(bdr.scores["worst"][1])  # one run: no std
     assert (none.method, bdr.method) == ("none", "bdr")
+
+
+def test_paired_worst_takes_each_episodes_lowest_return_and_beyond_the_paper_stays_out_of_average() -> None:
+    def returns_arm(attack: str, returns: list[float], **options) -> ArmResult:
+        return ArmResult(attack, "white", 0.1, [0, 1], returns, [1, 1], 0.0, 0.0, 0.0, options=options)
+
+    run = fake_run("a0", "none", 0, 100, {})
+    run.arms = [returns_arm("random", [100, 10]), returns_arm("pa-ad", [20, 80], budget=0.25),
+                returns_arm("worst-of", [5, 90])]
+    (summary,) = aggregate([run])
+    scores = {k: v[0] for k, v in summary.scores.items()}
+    assert scores["pa-ad@0.25"] == 50 and "pa-ad" not in scores
+    assert scores["worst"] == 50 and scores["worst-paired"] == 15  # min(100, 20) and min(10, 80), averaged
+    assert scores["worst-of-all"] == 7.5  # worst-of's 5 in episode 0, random's 10 in episode 1
+    assert scores["average"] == pytest.approx((100 + 55 + 50) / 3) and scores["attack-average"] == 52.5
 
 
 def test_summary_json_is_strict_json_with_a_null_std_for_one_run() -> None:
@@ -194,6 +213,8 @@ def test_near_best_handles_negative_returns_like_the_papers_reacher_rows() -> No
     (["--threat", "black"], "unknown --threat 'black'"),
     (["--pgd-steps", "0"], "PGD steps must be >= 1"),
     (["--defense", "bdr:0"], "bad test-time transform 'bdr:0'; valid: identity or bdr:<bin width>[:round|floor]"),
+    (["--attacks", "worst-of"], "attack 'worst-of' has no gray-box form"),  # the default threat is gray
+    (["--attacks", "min-q,worst-of", "--threat", "both"], "attack 'worst-of' has no gray-box form"),
 ])
 def test_cli_bad_flags_exit_2_with_one_line(tmp_path: Path, capsys, args: list[str], message: str) -> None:
     run = untrained_run(tmp_path / "run")

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from tirl.agent.sac import SAC
-from tirl.attacks import PAPER_ATTACKS, Attack, AttackContext, Victim, attack_class, make_attack
+from tirl.attacks import LEARNED_ATTACKS, PAPER_ATTACKS, Attack, AttackContext, Victim, attack_class, make_attack
 from tirl.attacks.base import THREATS
 from tirl.certify import certifiable, certified
 from tirl.checkpoint import write_json
@@ -90,9 +90,21 @@ class ArmResult:
     def std(self) -> float:
         return float(np.std(self.returns))
 
+    @property
+    def ms_per_step(self) -> float:
+        """Wall time per environment step of the arm (attack, T, actor and env): the attack's cost per step
+        beside the natural arm's."""
+        return 1e3 * self.wall_s / max(sum(self.lengths), 1)
+
+    @property
+    def column(self) -> str:
+        """The arm's table column: its attack, or "pa-ad@0.25" for a learned attack below its full budget."""
+        budget = self.options.get("budget")
+        return f"{self.attack}@{budget:g}" if budget is not None else self.attack
+
     def to_json(self) -> dict[str, Any]:
         return {**dataclasses.asdict(self), "mean": self.mean, "std": self.std,
-                "episodes_per_s": len(self.returns) / max(self.wall_s, 1e-9)}
+                "episodes_per_s": len(self.returns) / max(self.wall_s, 1e-9), "ms_per_step": self.ms_per_step}
 
 
 @dataclass
@@ -284,6 +296,17 @@ def validate(settings: EvalSettings) -> None:
             raise UsageError(f"unknown threat model {threat!r}; valid: gray, white, both")
     for name in settings.attacks:
         make_attack(name, 0.0, **attack_options(name, settings.options, settings.seed))
+        for threat in settings.threats:
+            check_threat(name, threat)
+
+
+def check_threat(name: str, threat: str) -> None:
+    """Refuse an attack under a threat model it does not define (adaptive attacks score through the real T,
+    so they have no gray-box form): never silently run it as another."""
+    allowed = getattr(lookup(name), "threats", THREATS)
+    if threat not in allowed:
+        raise UsageError(f"attack {name!r} has no {threat}-box form (it scores states through the agent's own T); "
+                         f"valid threat: {', '.join(allowed)}")
 
 
 @dataclass
@@ -353,12 +376,15 @@ def attacked_arm(subject: Subject, name: str, threat: str, eps: float, settings:
     """Build, prepare and run one attack under one threat model; save its JSON."""
     torch.manual_seed(settings.seed)  # for attacks that draw from the global generator
     victim = subject.victim(threat)
+    check_threat(name, threat)
     options = attack_options(name, settings.options, settings.seed)
     attack = make_attack(name, eps, **options)
     attack.prepare(victim, AttackContext(subject.env_id, subject.normalizer, cache_dir=subject.run / "attackers",
                                          seed=settings.seed, budget=settings.budget, action_range=subject.action_range))
     arm = run_arm(victim, attack, subject.envs, subject.normalizer, subject.seeds, settings.max_steps)
     arm.attack, arm.options = name, {k: v for k, v in options.items() if k != "seed"}
+    if name in LEARNED_ATTACKS and settings.budget != 1.0:
+        arm.options["budget"] = settings.budget  # a learned attack below (or above) its full budget: its own file
     save_arm(subject.run, arm, settings, log)
     return arm
 
@@ -370,8 +396,8 @@ def save_arm(run: Path, arm: ArmResult, settings: EvalSettings, log: Log | None)
                       **arm.to_json(), "provenance": provenance()})
     if log is not None:
         certified = "" if arm.certified is None else f", certified {arm.certified:.1%} of steps"
-        log(f"{run.name}: {arm.attack} {arm.threat} eps={arm.eps:g}: {arm.mean:.1f} +- {arm.std:.1f}{certified} "
-            f"({arm.wall_s:.1f} s) -> {path}")
+        log(f"{run.name}: {arm.column} {arm.threat} eps={arm.eps:g}: {arm.mean:.1f} +- {arm.std:.1f}{certified} "
+            f"({arm.wall_s:.1f} s, {arm.ms_per_step:.2f} ms/step) -> {path}")
 
 
 def evaluate(runs: list[Path], settings: EvalSettings, log: Log | None = None) -> list[RunEvaluation]:
@@ -384,9 +410,9 @@ def evaluate(runs: list[Path], settings: EvalSettings, log: Log | None = None) -
 def aggregate(evaluations: list[RunEvaluation]) -> list[MethodSummary]:
     """Per method, threat and eps: per-run natural, attack, average and worst scores (paper aggregation).
 
-    `average` is the paper's Average column (natural and attacks together, as its tables compute it);
-    `attack-average` leaves natural out; `worst` is each run's lowest attacked return. Every run of a
-    method must hold the same arms (as one `evaluate` call gives).
+    `average` is the paper's Average column (natural and the paper's attacks together, as its tables compute
+    it); `attack-average` leaves natural out; `worst` is each run's lowest attacked return (see method_scores).
+    Every run of a method must hold the same arms (as one `evaluate` call gives).
     """
     groups: dict[tuple, list[RunEvaluation]] = {}
     for ev in evaluations:
@@ -401,18 +427,41 @@ def aggregate(evaluations: list[RunEvaluation]) -> list[MethodSummary]:
 
 
 def method_scores(members: list[RunEvaluation], threat: str, eps: float) -> dict[str, list[float]]:
-    """Column -> one value per run: natural, each attack, average, attack-average, worst."""
+    """Column -> one value per run: natural, each attack, average, attack-average, worst, worst-paired and,
+    where attacks beyond the paper ran, worst-of-all.
+
+    Average, attack-average, worst and worst-paired are over the paper's attacks (over all attacks where none
+    of the paper's ran); worst-paired and worst-of-all take, per episode, the lowest return over those attacks
+    or over every attack (arms play the same episode seeds), averaged over episodes.
+    """
     per_run: dict[str, list[float]] = {NATURAL: [ev.natural.mean for ev in members]}
+    returns: dict[str, list[list[float]]] = {}
     for ev in members:
         for arm in ev.arms:
             if (arm.threat, arm.eps) == (threat, eps):
-                per_run.setdefault(arm.attack, []).append(arm.mean)
-    attacks = [v for k, v in per_run.items() if k != NATURAL]
-    if attacks:
+                per_run.setdefault(arm.column, []).append(arm.mean)
+                returns.setdefault(arm.column, []).append(arm.returns)
+    paper = [c for c in returns if column_attack(c) in PAPER_ATTACKS] or list(returns)
+    if paper:
+        attacks = [per_run[c] for c in paper]
         per_run["average"] = np.mean([per_run[NATURAL], *attacks], axis=0).tolist()
         per_run["attack-average"] = np.mean(attacks, axis=0).tolist()
         per_run["worst"] = np.min(attacks, axis=0).tolist()
+        per_run["worst-paired"] = paired_worst(returns, paper)
+    if len(paper) < len(returns):
+        per_run["worst-of-all"] = paired_worst(returns, list(returns))
     return per_run
+
+
+def column_attack(column: str) -> str:
+    """The attack a column evaluates, whatever its budget ("pa-ad@0.25" -> "pa-ad")."""
+    return column.partition("@")[0]
+
+
+def paired_worst(returns: dict[str, list[list[float]]], columns: list[str]) -> list[float]:
+    """Per run, the mean over episodes of each episode's lowest return over the columns' arms."""
+    runs = zip(*(returns[c] for c in columns))
+    return [float(np.min(np.array(arms, dtype=float), axis=0).mean()) for arms in runs]
 
 
 def method_labels(groups: list[list[RunEvaluation]]) -> list[str]:
