@@ -251,7 +251,8 @@ def test_the_larger_tasks_grid_plans_the_three_larger_tasks_at_their_preset_eps(
     (IP, "official-stats-seeds", "official-stats-seeds-adaptive", "all"),
     (REACHER, "main", "adaptive", "all"), (REACHER, "main", "pgd50", "all"), (REACHER, "main", "full-budget", "all"),
     (REACHER, "main", "full-budget-all", "all"), (REACHER, "paper-budget", "paper-budget-adaptive", "all"),
-    (REACHER, "paper-budget", "paper-budget-pgd50", "all"), (REACHER, "official-stats", "official-stats-adaptive", "all"),
+    (REACHER, "paper-budget", "paper-budget-pgd50", "all"),
+    (REACHER, "official-stats", "official-stats-adaptive", "all"),
     (REACHER, "main", "ablation", 3),  # SAC, bW 0.4, K 1e4 at seed 1
     (HOPPER, "main", "adaptive", "all"), (HOPPER, "main", "pgd50", "all"), (HOPPER, "main", "full-budget", "all"),
     (HOPPER, "main", "ablation", 2),  # SAC, bW 0.15 at seed 1
@@ -318,7 +319,8 @@ def test_adaptive_attacks_are_planned_only_for_the_transform_they_search(tmp_pat
 def test_a_test_time_t_is_attacked_as_the_transform_it_names(tmp_path):
     grid = tmp_path / "specs.yaml"
     grid.write_text("envs: [InvertedPendulum-v5]\ndefenses: {none: {}, vq: {}}\nseeds: [0]\n"
-                    "test_transforms: [bdr:0.1:floor, identity]\nevaluate: {attacks: [bin-flip, codeword]}\n")
+                    "test_transforms: [bdr:0.1:floor, identity]\n"
+                    "evaluate: {attacks: [bin-flip, codeword], threats: [white]}\n")
     plan = expand(grid, tmp_path)
     defense = {j.hash: j.config["defense"] for j in plan.train}
     planned = {(defense[j.run], json.loads(j.options).get("defense"), j.attack) for j in plan.evaluate}
@@ -460,7 +462,8 @@ def test_bad_certify_entry_is_exit_2(tmp_path, capsys, certify, named):
     assert named in capsys.readouterr().err and not (tmp_path / "b.db").exists()
 
 
-RUNS = "envs: [InvertedPendulum-v5]\ntrain: {steps: 300, warmup_steps: 100}\nevaluate: {attacks: [random], episodes: 2}\n"
+RUNS = ("envs: [InvertedPendulum-v5]\ntrain: {steps: 300, warmup_steps: 100}\n"
+        "evaluate: {attacks: [random], episodes: 2}\n")
 
 
 def write(tmp: Path, name: str, text: str) -> Path:
@@ -499,7 +502,8 @@ def test_seeds_and_set_override_every_block_as_if_written_in_the_file(tmp_path):
 def test_include_runs_the_union_with_the_including_files_keys_over_theirs(tmp_path):
     (tmp_path / "sub").mkdir()
     write(tmp_path / "sub", "a.yaml", RUNS + "defenses: {none: {}}\nseeds: [0]\n")
-    write(tmp_path / "sub", "b.yaml", RUNS + "name: bee\ndefenses: {bdr: {}}\nblocks:\n  x: {seeds: [0]}\n  y: {seeds: [1]}\n")
+    write(tmp_path / "sub", "b.yaml",
+          RUNS + "name: bee\ndefenses: {bdr: {}}\nblocks:\n  x: {seeds: [0]}\n  y: {seeds: [1]}\n")
     top = write(tmp_path, "top.yaml", "name: top\ninclude: [sub/a.yaml, sub/b.yaml]\nevaluate: {episodes: 3}\n")
     plan = expand(top, tmp_path / "runs")
     episodes = [parse_set("evaluate.episodes=3")]
