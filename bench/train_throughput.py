@@ -1,13 +1,21 @@
 """SAC training throughput on Hopper-v5: tirl vs Stable-Baselines3, several seeds as one batched
-ensemble (aggregate steps/s), VQ overhead, peak RSS.
+ensemble (aggregate steps/s), the mixed ensemble of SAC, BDR and VQ K = 5e5 x 5 seeds (--mixed), VQ
+overhead, peak RSS, and each configuration's roof fraction.
 
 Every measurement runs in a fresh subprocess (this script re-invoked with --worker) with the same
 torch thread count. The timed window is N = --steps environment steps, each with one gradient update,
 after W = --warmup uniform-random steps; the first update (and, for VQ, the codebook initialisation
 at the end of warm-up) and the final evaluation/checkpoint fall outside the window.
 
+Roof fraction: after the window, one more update runs under a recorder of its matrix products (every
+mm / bmm / baddbmm / addmm the update dispatches, forward and backward, with its shapes, strides and
+dtype); the bench then times those products alone, on fresh tensors of the same layout, in the same
+process and thread count (best of 3 rounds). The fraction is that time divided by the measured time
+per step (of the whole ensemble, for an ensemble): 1.0 would be a step that is nothing but its GEMMs.
+
     python bench/train_throughput.py --steps 3000 --warmup 1000 --codebook-sizes 10000 100000 500000
     python bench/train_throughput.py --steps 2000 --seeds 5 --bf16 --codebook-sizes     # issue 8 target 2
+    python bench/train_throughput.py --steps 300 --threads 1 --seeds 5 --mixed --codebook-sizes   # issue 26
 """
 
 from __future__ import annotations
@@ -23,9 +31,53 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 ENV_ID = "Hopper-v5"
+
+
+GEMM_OPS = ("mm", "bmm", "baddbmm", "addmm")
+
+
+def recorded_gemms(step: Callable[[], Any]) -> list[tuple[Any, list, dict]]:
+    """The matrix products step() dispatches (forward and backward): (op, argument layouts, kwargs)."""
+    import torch
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    ops = {getattr(torch.ops.aten, name).default for name in GEMM_OPS}
+
+    class Recorder(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            kwargs = kwargs or {}
+            if func in ops:
+                calls.append((func, [(a.shape, a.stride(), a.dtype) if isinstance(a, torch.Tensor) else a
+                                     for a in args], kwargs))
+            return func(*args, **kwargs)
+
+    calls: list[tuple[Any, list, dict]] = []
+    with Recorder():
+        step()
+    return calls
+
+
+def gemm_seconds(calls: list[tuple[Any, list, dict]], min_time: float = 0.2, rounds: int = 3) -> float:
+    """Seconds to run the recorded products once, alone, on random tensors of the recorded layouts (best round)."""
+    import torch
+
+    def tensor(shape, stride, dtype):
+        size = 1 + sum((n - 1) * s for n, s in zip(shape, stride))
+        return torch.as_strided(torch.randn(size).to(dtype), shape, stride)
+
+    work = [(f, [tensor(*a) if isinstance(a, tuple) else a for a in args], kw) for f, args, kw in calls]
+    best = float("inf")
+    for r in range(rounds + 1):  # round 0 warms up
+        n, t0 = 0, time.perf_counter()
+        while (elapsed := time.perf_counter() - t0) < min_time or n == 0:
+            for f, args, kw in work:
+                f(*args, **kw)
+            n += 1
+        best = min(best, elapsed / n) if r else best
+    return best
 
 
 def set_threads(threads: int) -> None:
@@ -41,8 +93,9 @@ def peak_rss_mib() -> float:
 
 
 def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, out_dir: Path,
-             precision: str = "fp32") -> float:
-    """Steps/s of tirl's Trainer over the N steps after the first update (timestamps around update())."""
+             precision: str = "fp32") -> tuple[float, float]:
+    """Steps/s of tirl's Trainer over the N steps after the first update (timestamps around update()), and the
+    seconds of one update's GEMMs alone."""
     from tirl import train as training
     from tirl.run import TrainConfig
 
@@ -63,19 +116,20 @@ def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, o
 
     trainer.update = timed_update  # instance attribute: the loop calls self.update()
     trainer.train()  # the final eval + checkpoint run after the last stamp
-    return steps / (marks[total] - marks[warmup])
+    return steps / (marks[total] - marks[warmup]), gemm_seconds(recorded_gemms(update))
 
 
-def run_seeds(seeds: int, warmup: int, steps: int, out_dir: Path, precision: str = "fp32") -> float:
-    """Aggregate steps/s (seeds x steps per second) of `seeds` runs trained as one ensemble (tirl.seeds)."""
+def run_ensemble(configs: list, warmup: int, steps: int, out_dir: Path) -> tuple[float, float]:
+    """Aggregate steps/s (members x steps per second) of configs trained as one ensemble (tirl.seeds), and
+    the seconds of one ensemble update's GEMMs alone."""
+    import dataclasses
+
     from tirl import seeds as ensembles
-    from tirl.run import TrainConfig
 
     total = warmup + steps
-    config = TrainConfig(env_id=ENV_ID, steps=total, warmup_steps=warmup, eval_every=10 * total,
-                         checkpoint_every=10 * total, eval_episodes=1, replay_size=total, precision=precision)
-    ensemble = ensembles.start_seeds(config, list(range(seeds)), [out_dir / f"s{i}" for i in range(seeds)],
-                                     progress=False)
+    configs = [dataclasses.replace(c, steps=total, warmup_steps=warmup, eval_every=10 * total,
+                                   checkpoint_every=10 * total, eval_episodes=1, replay_size=total) for c in configs]
+    ensemble = ensembles.start_ensemble(configs, [out_dir / f"m{i}" for i in range(len(configs))], progress=False)
     marks: dict[int, float] = {}
     update = ensembles.update
 
@@ -88,11 +142,29 @@ def run_seeds(seeds: int, warmup: int, steps: int, out_dir: Path, precision: str
 
     ensembles.update = timed_update  # the module global SeedEnsemble.train calls
     ensemble.train()
-    return seeds * steps / (marks[total] - marks[warmup])
+    gemms = recorded_gemms(lambda: update(ensemble.agent, ensemble.members))
+    return len(configs) * steps / (marks[total] - marks[warmup]), gemm_seconds(gemms)
 
 
-def run_sb3(warmup: int, steps: int) -> float:
-    """Steps/s of SB3 SAC over N steps after its first update, timed by a callback."""
+def ensemble_configs(spec: dict[str, Any]) -> list:
+    """The members of a seeds ensemble (one config, spec["seeds"] seeds) or of the mixed one (SAC, BDR at the
+    preset bW and VQ at spec["codebook_size"], spec["seeds"] seeds each, method-major)."""
+    import dataclasses
+
+    from tirl.run import TrainConfig
+
+    base = TrainConfig(env_id=ENV_ID, precision=spec.get("precision", "fp32"))
+    methods = [base]
+    if spec["impl"] == "tirl-mixed":
+        methods += [TrainConfig(env_id=ENV_ID, defense="bdr", precision=base.precision),
+                    TrainConfig(env_id=ENV_ID, defense="vq", codebook_size=spec["codebook_size"],
+                                precision=base.precision)]
+    return [dataclasses.replace(m, seed=s) for m in methods for s in range(spec["seeds"])]
+
+
+def run_sb3(warmup: int, steps: int) -> tuple[float, float]:
+    """Steps/s of SB3 SAC over N steps after its first update, timed by a callback, and the seconds of one
+    of its updates' GEMMs alone."""
     from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -119,7 +191,8 @@ def run_sb3(warmup: int, steps: int) -> float:
                 train_freq=1, gradient_steps=1, policy_kwargs={"net_arch": [256, 256]},
                 device="cpu", seed=0, verbose=0)
     model.learn(total_timesteps=last, callback=stamps)
-    return steps / (stamps.marks[last] - stamps.marks[first])
+    gemms = recorded_gemms(lambda: model.train(gradient_steps=1, batch_size=256))
+    return steps / (stamps.marks[last] - stamps.marks[first]), gemm_seconds(gemms)
 
 
 def worker(spec: dict[str, Any]) -> dict[str, Any]:
@@ -127,16 +200,20 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
     set_threads(spec["threads"])
     import torch
 
+    members = 1
     with tempfile.TemporaryDirectory(prefix="tirl-bench-") as tmp:
         if spec["impl"] == "sb3":
-            sps = run_sb3(spec["warmup"], spec["steps"])
-        elif spec["impl"] == "tirl-seeds":
-            sps = run_seeds(spec["seeds"], spec["warmup"], spec["steps"], Path(tmp), spec.get("precision", "fp32"))
+            sps, gemm_s = run_sb3(spec["warmup"], spec["steps"])
+        elif spec["impl"] in ("tirl-seeds", "tirl-mixed"):
+            configs = ensemble_configs(spec)
+            members = len(configs)
+            sps, gemm_s = run_ensemble(configs, spec["warmup"], spec["steps"], Path(tmp))
         else:
-            sps = run_tirl(spec["defense"], spec.get("codebook_size"), spec["warmup"], spec["steps"],
-                           Path(tmp) / "run", spec.get("precision", "fp32"))
-    return {"steps_per_s": sps, "peak_rss_mib": peak_rss_mib(), "torch_threads": torch.get_num_threads(),
-            "loadavg_1m_end": os.getloadavg()[0]}
+            sps, gemm_s = run_tirl(spec["defense"], spec.get("codebook_size"), spec["warmup"], spec["steps"],
+                                   Path(tmp) / "run", spec.get("precision", "fp32"))
+    return {"steps_per_s": sps, "members": members, "gemm_ms_per_update": 1000 * gemm_s,
+            "roof_fraction": gemm_s * sps / members, "peak_rss_mib": peak_rss_mib(),
+            "torch_threads": torch.get_num_threads(), "loadavg_1m_end": os.getloadavg()[0]}
 
 
 def spawn(spec: dict[str, Any]) -> dict[str, Any]:
@@ -184,6 +261,8 @@ def specs(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
                                                     "precision": "bf16"}
     for k in args.codebook_sizes:
         out[f"tirl vq K={k}"] = {**base, "impl": "tirl", "defense": "vq", "codebook_size": k}
+    if args.mixed:
+        out["tirl mixed 15"] = {**base, "impl": "tirl-mixed", "seeds": 5, "codebook_size": 500_000}
     return out
 
 
@@ -200,6 +279,8 @@ def measure(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
                   file=sys.stderr, flush=True)
     return {label: {"spec": todo[label], "runs": rs,
                     "steps_per_s": statistics.median(x["steps_per_s"] for x in rs),
+                    "roof_fraction": statistics.median(x["roof_fraction"] for x in rs),
+                    "gemm_ms_per_update": min(x["gemm_ms_per_update"] for x in rs),
                     "peak_rss_mib": max(x["peak_rss_mib"] for x in rs)}
             for label, rs in runs.items()}
 
@@ -214,15 +295,17 @@ def report(info: dict[str, Any], results: dict[str, dict[str, Any]],
           f"(1 update/step, batch 256), median of {args.repeats}")
     info["loadavg_end"] = os.getloadavg()
     none = results["tirl none"]["steps_per_s"]
-    header = f"{'run':<20} {'steps/s':>9} {'ms/step':>9} {'vs SB3':>8} {'vs none':>8} {'peak RSS MiB':>13}"
+    header = (f"{'run':<20} {'steps/s':>9} {'ms/step':>9} {'vs SB3':>8} {'vs none':>8} {'GEMM ms':>9} "
+              f"{'roof':>6} {'peak RSS MiB':>13}")
     print(header + "\n" + "-" * len(header))
     for label, r in results.items():
         sps = r["steps_per_s"]
-        r["ms_per_step"] = 1000 / sps
+        r["ms_per_step"] = 1000 / sps  # per member step, for an ensemble (aggregate)
         r["ratio_vs_sb3"] = sps / results["sb3"]["steps_per_s"]
         r["step_time_ratio_vs_none"] = none / sps  # (vq step time) / (none step time)
         print(f"{label:<20} {sps:9.1f} {r['ms_per_step']:9.2f} {r['ratio_vs_sb3']:8.2f}x "
-              f"{r['step_time_ratio_vs_none']:7.2f}x {r['peak_rss_mib']:13.0f}")
+              f"{r['step_time_ratio_vs_none']:7.2f}x {r['gemm_ms_per_update']:9.2f} {r['roof_fraction']:6.2f} "
+              f"{r['peak_rss_mib']:13.0f}")
     if info["loadavg_end"][0] > info["affinity"]:
         print(f"WARNING: 1-min load average {info['loadavg_end'][0]:.1f} > {info['affinity']} cores: "
               "other processes competed for the CPU; absolute figures are unreliable")
@@ -233,9 +316,13 @@ def report(info: dict[str, Any], results: dict[str, dict[str, Any]],
     for label, r in results.items():
         if "vq" in label:
             print(f"VQ step-time overhead {label[5:]}: {r['step_time_ratio_vs_none']:.2f}x of defense none")
+    best = max((label for label in results if label.startswith("tirl")), key=lambda k: results[k]["steps_per_s"])
+    print("GEMM ms: one update's (the whole ensemble's) matrix products timed alone; roof = that / time per step")
+    print(f"roof fraction: {results[best]['roof_fraction']:.2f} ({best}, the fastest tirl configuration)")
     return {"machine": info, "env": ENV_ID, "warmup": args.warmup, "steps": args.steps,
             "repeats": args.repeats, "results": results,
-            "tirl_over_sb3": results["tirl none"]["ratio_vs_sb3"]}
+            "tirl_over_sb3": results["tirl none"]["ratio_vs_sb3"], "best": best,
+            "roof_fraction": results[best]["roof_fraction"]}
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -249,6 +336,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="VQ codebook sizes K to time (give the flag with no values to skip VQ)")
     p.add_argument("--seeds", type=int, default=1, help="also time this many seeds as one batched ensemble")
     p.add_argument("--bf16", action="store_true", help="also time --precision bf16 (one run, and the ensemble)")
+    p.add_argument("--mixed", action="store_true",
+                   help="also time the mixed 15-member ensemble: SAC, BDR and VQ K=500000, 5 seeds each")
     p.add_argument("--json", type=Path, help="write the numbers here")
     p.add_argument("--worker", help=argparse.SUPPRESS)  # internal: one measurement, spec as JSON
     return p.parse_args(argv)
