@@ -166,7 +166,7 @@ def test_parse_seeds() -> None:
 @pytest.mark.parametrize("flags, message", [
     (["--seeds", "1-2", "--pa-atla"], "--seeds does not support --pa-atla"),
     (["--seeds", "x"], "--seeds must look like 1-5"),
-    (["--seeds", "1-2", "--precision", "fp16"], "unknown --precision 'fp16'; valid: fp32, bf16"),
+    (["--seeds", "1-2", "--precision", "fp16"], "unknown --precision 'fp16'; valid: auto, fp32, bf16"),
 ])
 def test_cli_rejects_unsupported_ensembles_before_writing(tmp_path: Path, capsys, flags, message) -> None:
     assert main(["train", "--env", PENDULUM, *flags, "--out", str(tmp_path / "out"), *COMMON]) == 2

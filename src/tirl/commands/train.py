@@ -41,8 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--atla-eps", type=float, help="PA-ATLA adversary radius (default: the preset attack eps)")
     p.add_argument("--atla-every", type=int, help="steps between adversary trainings "
                                                   "(default: a quarter of the post-warm-up steps)")
-    p.add_argument("--precision", default="fp32",
-                   help="fp32, or bf16: the SAC update's matmuls under bf16 autocast (fast on CPUs with AMX)")
+    p.add_argument("--precision", default="auto",
+                   help="auto (bf16 where the hardware has native bf16: AMX or AVX512-BF16 CPUs, CUDA; else fp32), "
+                        "fp32, or bf16: the SAC update's matmuls under bf16 autocast")
     p.add_argument("--action-range", default="env",
                    help="env: the policy's [-1, 1] rescaled to the environment's bounds; unit: sent unscaled, as the "
                         "official code did (its InvertedPendulum used a third of the [-3, 3] force range)")
@@ -60,6 +61,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     import torch
 
     from tirl import train as training
+    from tirl.precision import resolve_precision
     from tirl.presets import preset
     from tirl.run import TrainConfig
     from tirl.seeds import parse_seeds, resume_seeds, start_seeds
@@ -84,7 +86,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                              checkpoint_every=args.checkpoint_every, sa_reg=args.sa_reg, sa_eps=args.sa_eps,
                              sa_steps=args.sa_steps, sa_ramp=args.sa_ramp,
                              atla_steps=args.atla_steps if args.pa_atla else 0, atla_eps=args.atla_eps,
-                             atla_every=args.atla_every, precision=args.precision, action_range=args.action_range)
+                             atla_every=args.atla_every, precision=resolve_precision(args.precision),
+                             action_range=args.action_range)
         sa = ("-sa" if args.sa_reg else "") + ("-pa-atla" if args.pa_atla else "")
         if args.seeds is not None:
             seeds = parse_seeds(args.seeds)
