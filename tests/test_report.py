@@ -288,6 +288,20 @@ def test_adaptive_attacks_get_their_own_table_beside_the_papers_worst(tmp_path):
     assert text.count("Beyond the paper") == 1  # none gray-box, none at eps 0.15
 
 
+def test_worst_of_is_its_own_column_and_the_summary_quotes_it(tmp_path):
+    store = Store(fixed_database(tmp_path))
+    for defense in ("none", "bdr", "vq"):
+        add_cells(store, defense, "worst-of", "white", 0.075, 0.2)
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    header, *rows = table_lines(text, "Hopper-v5, white-box, eps = 0.075, 2 episodes")
+    assert header[header.index("Min Q") + 1] == "Worst-of"  # beside the paper's attacks
+    sac = dict(zip(header, rows[0]))
+    assert sac["Worst-of"] == "612 ± 8" and float(sac["Worst"].strip("*").split(" ± ")[0]) > 612  # 0.2 x natural
+    assert "Worst-of" not in table_lines(text, "Hopper-v5, gray-box, eps = 0.075, 2 episodes")[0]
+    summary = {row[0]: row for row in table_lines(text, "Hopper-v5, eps = 0.075, 2 episodes")[1:]}
+    assert summary["SAC"][6:8] == ["612 ± 8", "worst-of"]
+
+
 def test_gray_box_cells_of_white_box_only_attacks_are_left_out_and_named(tmp_path):
     store = Store(fixed_database(tmp_path))
     add_cells(store, "vq", "codeword", "gray", 0.075, 0.1)  # as old grids stored them
