@@ -15,8 +15,8 @@ from tirl import train as training
 from tirl.agent.sac import SACConfig
 from tirl.cli import main
 from tirl.run import RunDir, TrainConfig, load_agent
-from tirl.seeds import (SeedEnsemble, member_slice, networks, parse_seeds, resume_seeds, start_ensemble,
-                        start_seeds)
+from tirl.seeds import (SeedEnsemble, ensemble_key, member_slice, networks, parse_seeds, resume_seeds,
+                        start_ensemble, start_seeds)
 from tirl.errors import UsageError
 from tirl.transforms import BDR, VQ, Identity
 
@@ -151,6 +151,15 @@ def test_ensembles_refuse_members_that_cannot_share_networks(tmp_path: Path, oth
     with pytest.raises(UsageError, match=message):
         start_ensemble([dataclasses.replace(SMALL, sa_reg=0.5), other], [tmp_path / "a", tmp_path / "b"])
     assert not (tmp_path / "a").exists()
+
+
+def test_ensemble_key_groups_exactly_the_runs_that_can_train_together() -> None:
+    together = [SMALL, BDR_SMALL, VQ_SMALL, dataclasses.replace(VQ_SMALL, codebook_size=64, seed=3, sa_reg=0.5)]
+    assert all(ensemble_key(c) == ensemble_key(SMALL) for c in together)
+    apart = [dataclasses.replace(SMALL, steps=500), dataclasses.replace(SMALL, sa_reg=0.5, sa_steps=3),
+             dataclasses.replace(SMALL, env_id="Hopper-v5")]
+    assert all(ensemble_key(c) != ensemble_key(SMALL) for c in apart)
+    assert ensemble_key(dataclasses.replace(SMALL, atla_steps=100)) is None
 
 
 @pytest.mark.parametrize("text", ["", "a-b", "3,3", "-1", "5-2"])

@@ -168,6 +168,15 @@ def check_members(configs: list[TrainConfig]) -> None:
         raise UsageError("SA runs trained together as one ensemble must share --sa-steps")
 
 
+def ensemble_key(config: TrainConfig) -> dict[str, Any] | None:
+    """What runs that can train as one ensemble share (SHARED and the SA PGD steps), for a grid to group its
+    runs by; None for a run that trains alone (PA-ATLA)."""
+    if config.atla_steps > 0:
+        return None
+    values = config.to_json()
+    return {key: values[key] for key in (*SHARED, "sa_steps")}
+
+
 def start_seeds(config: TrainConfig, seeds: list[int], outs: list[Path], progress: bool = True) -> SeedEnsemble:
     """New runs of config, one per seed, in outs (all checked before any is created)."""
     return start_ensemble([dataclasses.replace(config, seed=s) for s in seeds], outs, progress)
