@@ -110,15 +110,19 @@ def test_lockstep_batch_equals_one_episode_at_a_time(tmp_path: Path) -> None:
     assert np.allclose(batched.returns, [r.returns[0] for r in single], rtol=1e-4)
 
 
-def test_min_q_lowers_the_return_of_a_trained_pendulum(trained_pendulum, tmp_path: Path) -> None:
-    """eps 1.0: the fixture agent, trained only until it balances, can withstand PGD-10 at the paper's 0.3."""
+def test_min_q_breaks_a_trained_pendulum_where_random_noise_of_the_same_size_does_not(trained_pendulum,
+                                                                                      tmp_path: Path) -> None:
+    """eps 0.5: the fixture agent, trained only until it balances, withstands PGD-10 at the paper's 0.3 on
+    some episodes; at 0.5 Min Q takes it below half its clean return (about 100 of 1000) while uniform noise
+    of the same size leaves it above half (about 680), so a perturbation of that size alone does not pass."""
     run = copy_run(trained_pendulum("none"), tmp_path / "ip")
-    settings = EvalSettings(attacks=("min-q",), eps=1.0, threats=("gray",), episodes=5)
+    settings = EvalSettings(attacks=("random", "min-q"), eps=0.5, threats=("gray",), episodes=5)
     (result,) = evaluate([run], settings)
-    (attacked,) = result.arms
+    random, min_q = result.arms
     assert result.natural.mean > 900
-    assert attacked.mean < result.natural.mean
-    assert attacked.action_diff > 0 and attacked.unchanged == 0  # no transformation: every perturbation counts
+    assert min_q.mean < result.natural.mean / 2 and min_q.mean < random.mean
+    assert random.mean > result.natural.mean / 2  # the bar above is not met by any perturbation of size eps
+    assert min_q.action_diff > 0 and min_q.unchanged == 0  # no transformation: every perturbation counts
 
 
 def arm(attack: str, mean: float, threat: str = "gray") -> ArmResult:
