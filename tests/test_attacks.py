@@ -7,6 +7,8 @@ import torch
 from torch.distributions import Normal, kl_divergence
 
 from tirl.agent.sac import SAC
+from tirl.envs import make_env
+from tirl.run import load_agent
 from tirl.attacks import Attack, BudgetViolation, Victim, make_attack
 from tirl.attacks.pgd import ActionDiff, clean_policy
 from tirl.errors import UsageError
@@ -111,6 +113,38 @@ def test_gray_box_is_the_attack_on_the_bare_policy(name: str, transform: str) ->
     assert torch.equal(gray, make_attack(name, 0.3, seed=0)(victim(None, "gray"), s))
     white = make_attack(name, 0.3, seed=0)(victim(QUANTIZERS[transform](), "white"), s)
     assert not torch.allclose(gray, white)
+
+
+def own_states(run, n: int = 120) -> tuple[SAC, torch.Tensor]:
+    """A trained run's agent and n standardized states from its own deterministic episodes."""
+    agent, normalizer, config = load_agent(run)
+    agent.requires_grad_(False)
+    env, out, player = make_env(config.env_id), [], Victim(agent.actor, agent.critic, agent.transform)
+    obs, _ = env.reset(seed=12345)
+    while len(out) < n:
+        s = torch.as_tensor(normalizer(obs[None]))
+        out.append(s[0])
+        obs, _, terminated, truncated, _ = env.step(player.act(s)[0].numpy())
+        if terminated or truncated:
+            obs, _ = env.reset()
+    env.close()
+    return agent, torch.stack(out)
+
+
+@pytest.mark.parametrize("defense", ["bdr", "vq"])
+def test_white_box_lowers_q_at_least_as_much_as_gray_box(trained_pendulum, defense: str) -> None:
+    """On a trained agent, knowing T (white-box, straight-through) makes Min Q at least as strong.
+
+    Measured (eps 0.3, keep-best PGD, these 120 states): BDR 0.124 against 0.123 gray-box (its STE is
+    the identity off the bin edges, so the two nearly coincide), VQ 0.194 against 0.128. The 5% margin
+    covers PGD noise between two runs; a dead straight-through gradient leaves white-box PGD at its
+    random start, far below gray-box."""
+    agent, s = own_states(trained_pendulum(defense))
+    white, gray = (Victim(agent.actor, agent.critic, agent.transform, threat) for threat in ("white", "gray"))
+    clean = q_of_attacked(white, s, s)
+    drop = {v.threat: float((clean - q_of_attacked(white, s, make_attack("min-q", 0.3, seed=0, keep_best=True)(v, s)))
+                            .mean()) for v in (white, gray)}  # the same random starts for both
+    assert drop["gray"] > 0 and drop["white"] >= 0.95 * drop["gray"], drop
 
 
 @pytest.mark.parametrize("kind", ActionDiff.OBJECTIVES)
