@@ -414,15 +414,15 @@ def test_a_denoiser_setting_at_its_default_is_the_plain_denoiser(tmp_path):
     assert fits[0][0] != plain[0][0][0] and labels == {None, "aed[clean_fraction=0.5]"}
 
 
-def test_ensemble_grid_trains_a_cells_seeds_together_but_not_vq(tmp_path, capsys):
+def test_ensemble_grid_trains_an_environments_methods_and_seeds_as_one_ensemble(tmp_path, capsys):
     grid = tmp_path / "ens.yaml"
     grid.write_text(TINY.read_text().replace("  bdr: {bin_width: 0.05}", "  vq: {codebook_size: 32}")
                     .replace("seeds: [0, 1]", "seeds: [0, 1, 2]") + "ensemble: true\n")
     db = tmp_path / "e.db"
     assert main(["grid", "run", str(grid), "--db", str(db), "--root", str(tmp_path / "runs"), "--workers", "2"]) == 0
     log = capsys.readouterr().err
-    assert "train InvertedPendulum-v5 none seeds=0,1,2: done (3 runs as one ensemble" in log
-    assert log.count("train InvertedPendulum-v5 vq") == 3  # VQ keeps one codebook per run: trained apart
+    assert ("train InvertedPendulum-v5 none seeds=0,1,2; train InvertedPendulum-v5 vq codebook_size=32 "
+            "vq_mode=kmeans seeds=0,1,2: done (6 runs as one ensemble") in log  # each VQ member its own codebook
     runs = Store(db).runs()
     assert len(runs) == 6 and {(r["status"], r["steps"]) for r in runs} == {("done", 200)}
     assert len(Store(db).evaluations()) == 6 * 3

@@ -102,7 +102,8 @@ class TrainJob:
 
 @dataclass
 class TrainGroup:
-    """Training jobs of one cell that differ only in the seed, run as one batched ensemble (`ensemble: true`)."""
+    """Training jobs of one environment that share network shapes and step budget (seeds, defenses and their
+    settings may differ), run as one batched ensemble (`ensemble: true`)."""
 
     members: tuple[TrainJob, ...]
     threads: int = 1
@@ -114,13 +115,21 @@ class TrainGroup:
 
     @property
     def label(self) -> str:
-        return f"{self.members[0].label.rsplit(' seed=', 1)[0]} seeds={','.join(str(j.config['seed']) for j in self.members)}"
+        cells: dict[str, list[str]] = {}
+        for j in self.members:
+            cell, _, seed = j.label.rpartition(" seed=")
+            cells.setdefault(cell, []).append(seed)
+        return "; ".join(f"{cell} seeds={','.join(seeds)}" for cell, seeds in cells.items())
 
 
 def ensemble_key(job: TrainJob) -> str | None:
-    """What a job's ensemble partners share (its config but the seed); None where tirl.seeds cannot batch it."""
-    c = job.config
-    return None if c["defense"] == "vq" or c["atla_steps"] else digest({**c, "seed": None})
+    """What a job's ensemble partners share (tirl.seeds.ensemble_key: an environment's methods x seeds that
+    share network shapes and step budget); None for a run that trains alone."""
+    from tirl.run import TrainConfig
+    from tirl.seeds import ensemble_key as shared
+
+    key = shared(TrainConfig.from_json(job.config))
+    return None if key is None else digest(key)
 
 
 @dataclass
