@@ -14,7 +14,7 @@ from pathlib import Path
 
 from tirl.checkpoint import write_json
 from tirl.errors import UsageError
-from tirl.run import RunDir, TrainConfig
+from tirl.run import PROVENANCE, RunDir, TrainConfig
 
 CARRIED = ("denoisers", "attackers")  # sub-directories evaluation reuses
 # not shipped: full RS critic ensembles (evaluation loads only the chosen critic), unfinished writes
@@ -56,7 +56,7 @@ def export_run(src: Path, dest: Path) -> Path:
             shutil.copytree(source.path / name, tmp / name, ignore=shutil.ignore_patterns(*TRAINING_ONLY))
     if (source.path / "evals.jsonl").exists():
         shutil.copy2(source.path / "evals.jsonl", tmp / "evals.jsonl")
-    write_json(tmp / "provenance.json", {"source": str(src), "step": step, "train_command": train_command(config)})
+    write_json(tmp / PROVENANCE, {"source": str(src), "step": step, "train_command": train_command(config)})
     if dest.exists():
         dest.rmdir()
     tmp.rename(dest)

@@ -6,14 +6,18 @@ Layout:
   checkpoints/step_<N>/           agent.pt (weights-only torch), replay.npz, manifest.json
   evals.jsonl                     periodic deterministic evaluation returns
   tb/                             TensorBoard scalars
+  provenance.json                 only in an exported run (`tirl export`): the run it was copied from
 A checkpoint directory is complete before latest.json is switched to it, so a kill at any moment
-leaves the previous checkpoint intact.
+leaves the previous checkpoint intact. Evaluations write into the run they evaluate, except for an
+exported (shipped) or read-only one, whose results go to a per-user cache (`output_dir`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +33,7 @@ from tirl.presets import preset
 from tirl.transforms import is_spec, make_transform
 
 
+PROVENANCE = "provenance.json"  # written by `tirl export`: marks an exported, evaluation-only run
 LATER_FEATURES = ("atla_steps", "atla_eps", "atla_every", "precision", "action_range")  # after the first runs
 
 
@@ -163,6 +168,11 @@ class RunDir:
             raise UsageError(f"{self.path} is not a tirl run directory (no config.json)")
         return TrainConfig.from_json(read_json(self.config_path))
 
+    def exported(self) -> bool:
+        """Made by `tirl export` (its provenance.json names the source run): evaluation-only, often shipped."""
+        path = self.path / PROVENANCE
+        return path.exists() and "source" in read_json(path)
+
     def write_config(self, config: TrainConfig) -> None:
         write_json(self.config_path, config.to_json())
 
@@ -202,6 +212,42 @@ class RunDir:
     def log_eval(self, record: dict[str, Any]) -> None:
         with open(self.path / "evals.jsonl", "a") as f:
             f.write(json.dumps(record) + "\n")
+
+
+def user_cache() -> Path:
+    """$XDG_CACHE_HOME/tirl (default ~/.cache/tirl): what tirl keeps for agents it must not write into."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "tirl"
+
+
+def output_dir(run: Path) -> Path:
+    """Where evaluating a run writes by default: the run itself for a run you trained; for an exported or
+    read-only one, user_cache()/agents/<name>-<hash of its resolved path and checkpoint>."""
+    rd = RunDir(run)
+    if not rd.exported() and os.access(rd.path, os.W_OK):
+        return rd.path
+    latest = rd.latest()
+    checkpoint = (latest / "manifest.json").read_text() if latest is not None else ""
+    key = hashlib.sha256(f"{rd.path.resolve()}\n{checkpoint}".encode()).hexdigest()[:16]
+    return user_cache() / "agents" / f"{rd.path.resolve().name}-{key}"
+
+
+def prepare_output(run: Path, out: Path) -> Path:
+    """Make out ready for evaluating run: its attackers/ gains the run's cached attackers (hard links, or
+    copies across file systems) that it lacks, so shipped RS critics and PA-AD directors are reused."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    shipped = Path(run) / "attackers"
+    if out.resolve() == Path(run).resolve() or not shipped.is_dir():
+        return out
+    (out / "attackers").mkdir(exist_ok=True)
+    for source in shipped.iterdir():
+        target = out / "attackers" / source.name
+        if source.is_file() and not target.exists():
+            try:
+                os.link(source, target)
+            except OSError:
+                shutil.copy2(source, target)
+    return out
 
 
 def agent_state(agent: SAC, normalizer: Normalizer) -> dict[str, Any]:

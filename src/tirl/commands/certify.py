@@ -1,11 +1,13 @@
 """`tirl certify`: how often a BDR/VQ agent's action provably cannot change along its clean trajectories
-(tirl.certificates)."""
+(tirl.certificates). The result is also written to --out DIR/<run name>/certificates/, by default into the
+run you trained or a per-user cache for an exported or read-only agent (tirl.run.output_dir)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, help="cap on episode length (default: the environment's)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="write the result to DIR/<run name>/certificates/ (default: the run itself, or a per-user "
+                        "cache for an exported or read-only agent such as agents/...)")
     p.set_defaults(func=cmd_certify)
 
 
@@ -44,13 +49,26 @@ def render(result: dict[str, Any]) -> str:
             f"largest certified eps per state: {quantiles}  mean {result['radius']['mean']:.4g}")
 
 
+def result_path(out: Path, result: dict[str, Any], seed: int, max_steps: int | None) -> Path:
+    """OUT/certificates/eps<E>-episodes<N>-seed<S>[-max<M>].json: one file per certified setting."""
+    cap = "" if max_steps is None else f"-max{max_steps}"
+    return out / "certificates" / f"eps{result['eps']:g}-episodes{result['episodes']}-seed{seed}{cap}.json"
+
+
 def cmd_certify(args: argparse.Namespace) -> int:
     import torch
 
+    from tirl.api import output_dirs
     from tirl.certificates import certify_run
+    from tirl.checkpoint import write_json
+    from tirl.run import output_dir
 
     validate(args)
     torch.set_num_threads(args.threads)
     result = certify_run(args.run, args.eps, args.episodes, args.seed, args.max_steps)
+    out = output_dirs([args.run], args.out)[0] if args.out is not None else output_dir(args.run)
+    path = result_path(out, result, args.seed, args.max_steps)
+    write_json(path, result)
     print(json.dumps(result, indent=2) if args.json else render(result))
+    print(f"wrote {path}", file=sys.stderr)
     return 0

@@ -1,10 +1,15 @@
-"""`tirl evaluate`: returns of trained runs under the paper's attacks, batched and paired, as a table."""
+"""`tirl evaluate`: returns of trained runs under the paper's attacks, batched and paired, as a table.
+
+Each run's arm files go to --out DIR/<run name>/evals/, or by default into the run for a run you trained
+and into a per-user cache for an exported (shipped) or read-only agent (tirl.run.output_dir): evaluating
+agents/ leaves the checkout unchanged."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -42,6 +47,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=1,
                    help="torch intra-op threads (1 is fastest for batches of a few dozen states)")
     p.add_argument("--json", action="store_true", help="print the aggregated numbers as JSON instead of tables")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="write each run's arm files to DIR/<run name>/ (default: the run itself, or a per-user "
+                        "cache for an exported or read-only agent such as agents/...)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars while attackers train")
     p.set_defaults(func=cmd_evaluate)
 
 
@@ -73,19 +82,23 @@ def attack_names(text: str) -> tuple[str, ...]:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     import torch
 
-    from tirl.evaluate import EvalSettings, aggregate, evaluate, summary_json
-    from tirl.table import summary_tables
+    from tirl.api import evaluate_agents, load, output_dirs
+    from tirl.evaluate import EvalSettings, validate
+    from tirl.run import output_dir
 
     torch.set_num_threads(args.threads)
+    if args.no_progress:
+        os.environ["TQDM_DISABLE"] = "1"  # tqdm's own switch, read by every bar
     if args.eps is not None and LARGE_EPS < args.eps < math.inf:  # bad values are refused below
         print(f"tirl: warning: --eps {args.eps:g} is larger than {LARGE_EPS:g} std: the ball covers most of the "
               "standardized state range, so returns measure little beyond noise", file=sys.stderr)
     settings = EvalSettings(attacks=attack_names(args.attacks), eps=args.eps, threats=threats(args.threat),
                             episodes=args.episodes, seed=args.seed, defense=args.defense,
                             options=pgd_options(args), budget=args.attack_budget, max_steps=args.max_steps)
-    summaries = aggregate(evaluate(args.runs, settings, log=lambda line: print(line, file=sys.stderr)))
-    if args.json:
-        print(json.dumps([summary_json(s) for s in summaries], indent=2))
-    else:
-        print(summary_tables(summaries))
+    validate(settings)
+    agents = [load(run, settings.defense) for run in args.runs]  # all checked before any episode
+    targets = output_dirs(args.runs, args.out) if args.out is not None else [output_dir(run) for run in args.runs]
+    arms = [(name, threat) for name in settings.attacks for threat in settings.threats]
+    results = evaluate_agents(agents, arms, settings, targets, log=lambda line: print(line, file=sys.stderr))
+    print(json.dumps(results.to_json(), indent=2) if args.json else results.table())
     return 0
