@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Callable
 
 import pytest
+import numpy as np
 import torch
 from filelock import FileLock
 
@@ -99,6 +100,25 @@ def copy_run(src: Path, dst: Path) -> Path:
     """A copy without logs or earlier evaluations, so evaluations never write into the shared fixture."""
     shutil.copytree(src, dst, ignore=shutil.ignore_patterns("tb", "evals", "attackers", "denoisers"))
     return dst
+
+
+def same_state(a, b, where: str = "state") -> None:
+    """Assert two nested training states (dicts, lists, tensors, arrays, numbers) are bitwise equal."""
+    assert type(a) is type(b), where
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            same_state(a[k], b[k], f"{where}[{k!r}]")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            same_state(x, y, f"{where}[{i}]")
+    elif isinstance(a, torch.Tensor):
+        assert a.dtype == b.dtype and torch.equal(a, b), where
+    elif isinstance(a, np.ndarray):
+        assert np.array_equal(a, b), where
+    else:
+        assert a == b, where
 
 
 @pytest.fixture

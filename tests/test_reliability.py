@@ -33,7 +33,7 @@ from tirl.run import RunDir, TrainConfig
 from tirl.train import start
 from tirl.transforms import BDR, VQ
 
-from conftest import untrained_run
+from conftest import same_state, untrained_run
 
 TINY = ["--env", "InvertedPendulum-v5", "--warmup", "500", "--eval-every", "1000000", "--threads", "1",
         "--no-progress"]
@@ -44,25 +44,46 @@ def latest_step(run: Path) -> int:
     return read_json(pointer)["step"] if pointer.exists() else 0
 
 
+def wait_until(condition, limit_s: float = 900.0) -> bool:
+    """Poll condition() until it holds or a generous limit passes (a loaded machine can be very slow)."""
+    deadline = time.monotonic() + limit_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.2)
+    return True
+
+
+# Reacher-v5 episodes last exactly 50 steps: checkpoints every 500 steps fall on episode boundaries, so the
+# run resumed after the kill (which starts a fresh episode) must end bitwise where an uninterrupted run does.
+KILLED = ["--env", "Reacher-v5", "--warmup", "500", "--eval-every", "1000000",
+          "--threads", "1", "--no-progress", "--steps", "2000", "--checkpoint-every", "500"]
+
+
+@pytest.mark.usefixtures("one_thread")
 def test_sigkill_during_training_then_resume_finishes(tmp_path: Path) -> None:
     run = tmp_path / "run"
-    cmd = [sys.executable, "-m", "tirl.cli", "train", *TINY, "--steps", "3000", "--checkpoint-every", "500",
-           "--out", str(run)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
-    deadline = time.monotonic() + 600  # torch import alone can take a minute on a loaded machine
-    while latest_step(run) < 1500 and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert proc.poll() is None, f"training ended before it could be killed: {proc.stderr.read().decode()[-500:]}"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    proc = subprocess.Popen([sys.executable, "-m", "tirl.cli", "train", *KILLED, "--out", str(run)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        assert wait_until(lambda: latest_step(run) >= 1000 or proc.poll() is not None), "no checkpoint at 1000"
+        assert proc.poll() is None, f"training ended before it could be killed: {proc.stderr.read().decode()[-500:]}"
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
     killed_at = latest_step(run)
-    assert 1500 <= killed_at < 3000
+    assert 1000 <= killed_at < 2000 and proc.returncode == -signal.SIGKILL
     verify_manifest(RunDir(run).latest())  # the newest checkpoint on disk is complete
     assert main(["train", "--resume", str(run), "--no-progress", "--threads", "1"]) == 0
-    assert latest_step(run) == 3000
+    assert latest_step(run) == 2000
     verify_manifest(RunDir(run).latest())
     assert len(list((run / "checkpoints").glob("step_*"))) == 1
+    start(RunDir(run).config(), tmp_path / "uninterrupted", progress=False).train()
+    resumed, uninterrupted = (RunDir(r).latest() for r in (run, tmp_path / "uninterrupted"))
+    same_state(load_torch(resumed / "agent.pt"), load_torch(uninterrupted / "agent.pt"))  # weights, Adam, RNG, ...
+    with np.load(resumed / "replay.npz") as a, np.load(uninterrupted / "replay.npz") as b:
+        same_state(dict(a), dict(b))
 
 
 def test_disk_full_while_saving_keeps_the_last_checkpoint(tmp_path: Path, monkeypatch, capsys) -> None:

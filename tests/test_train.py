@@ -2,20 +2,27 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import LEARNED, PENDULUM, pendulum_config
+from conftest import LEARNED, PENDULUM, pendulum_config, same_state
+from tirl.agent import atla
+from tirl.agent.sac import SAC, SACConfig
+from tirl.attacks.paad import Director, DirectorConfig
+from tirl.checkpoint import load_torch
 from tirl.cli import main
 from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 from tirl.run import RunDir, TrainConfig, load_agent
-from tirl.train import evaluate_policy, resume, start
+from tirl.train import Trainer, evaluate_policy, resume, start
+from tirl.transforms import Identity
 
 
 def tiny(defense: str = "none", steps: int = 300, **kw) -> TrainConfig:
@@ -46,16 +53,87 @@ def test_checkpoint_round_trip(tmp_path: Path, defense: str) -> None:
     assert np.array_equal(normalizer.mean, trainer.normalizer.mean)
 
 
-def test_resume_continues_from_checkpoint(tmp_path: Path) -> None:
-    """A run stopped at 200 steps resumes with its replay, step count and RNG state, and finishes."""
-    first = start(tiny(steps=200, checkpoint_every=200), tmp_path / "b", progress=False)
+def snapshot(trainer: Trainer) -> dict:
+    """Everything a run continues from: weights (critic targets, log alpha, codebook and its counts
+    included), Adam state, normalizer, progress, every RNG stream (torch, numpy, the codebook's) and replay."""
+    replay = {k: v[: trainer.replay.size] if isinstance(v, np.ndarray) else v for k, v in vars(trainer.replay).items()}
+    return copy.deepcopy({**trainer.state(), "replay": replay})
+
+
+# Reacher-v5 episodes always last 50 steps, so a checkpoint at a multiple of 50 falls on an episode
+# boundary and a resumed run can be compared with the uninterrupted one bit for bit (README: resume
+# starts a fresh episode). K = 512 > the 100 warm-up states: many dead codewords, restarted (by the
+# codebook's own generator) after the checkpoint.
+def reacher(defense: str, steps: int, **kw) -> TrainConfig:
+    return TrainConfig(env_id="Reacher-v5", defense=defense, steps=steps, warmup_steps=100, bin_width=0.4,
+                       codebook_size=512, eval_every=10**9, checkpoint_every=200, eval_episodes=1, replay_size=1000,
+                       sac=SACConfig(hidden=(32, 32), batch_size=32), **kw)
+
+
+@pytest.mark.usefixtures("one_thread")
+@pytest.mark.parametrize("defense, kw", [("none", {"norm_freeze": "never"}), ("bdr", {"sa_reg": 0.5, "sa_ramp": 50}), ("vq", {})],
+                         ids=["sac-never-frozen", "bdr+sa", "vq"])
+def test_resume_restores_every_state_and_continues_as_the_uninterrupted_run(tmp_path: Path, defense: str,
+                                                                             kw: dict) -> None:
+    full = start(reacher(defense, 400, **kw), tmp_path / "full", progress=False)
+    full.train()
+    uninterrupted = snapshot(full)
+    part = start(reacher(defense, 200, **kw), tmp_path / "part", progress=False)
+    part.train()
+    at_checkpoint = snapshot(part)
+    resumed = resume(tmp_path / "part", steps=400, progress=False)
+    same_state(snapshot(resumed), at_checkpoint)  # weights, Adam, alpha, normalizer, codebook, RNG, replay
+    compared = at_checkpoint["model"].keys()
+    assert "log_alpha" in compared and any(k.startswith("critic_target.") for k in compared)
+    assert ("transform.codebook" in compared) == (defense == "vq") and at_checkpoint["optimizer"]["state"]
+    resumed.train()
+    after = snapshot(resumed)
+    same_state(after, uninterrupted)
+    assert not torch.equal(after["model"]["log_alpha"], at_checkpoint["model"]["log_alpha"])  # it trained on
+    if defense == "vq":
+        assert not torch.equal(after["model"]["transform.codebook"], at_checkpoint["model"]["transform.codebook"])
+        assert not torch.equal(after["rng"]["modules"][0], at_checkpoint["rng"]["modules"][0])  # restarts drew
+    if defense == "none":
+        assert after["normalizer"]["count"].item() == 400  # never frozen: it kept learning after the resume
+
+
+@pytest.mark.usefixtures("one_thread")
+@pytest.mark.parametrize("defense", ["none", "vq"])
+def test_two_resumes_from_one_checkpoint_continue_bit_identically(tmp_path: Path, defense: str) -> None:
+    """README: resume restores weights, optimizer, normalizer, codebook, replay and the RNG streams (mid-episode
+    on InvertedPendulum, so both continue from the same fresh episode)."""
+    first = start(tiny(defense, steps=200, checkpoint_every=200, codebook_size=512), tmp_path / "a", progress=False)
     first.train()
-    second = resume(tmp_path / "b", steps=300, progress=False)
-    assert second.step == 200 and second.replay.size == 200
-    second.train()
-    assert second.step == 300
-    assert RunDir(tmp_path / "b").config().steps == 300 and second.replay.size == 300
-    assert np.array_equal(second.replay.obs[:200], first.replay.obs[:200])
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    runs = []
+    for name in ("a", "b"):  # one after the other: a resume sets torch's global stream
+        trainer = resume(tmp_path / name, steps=400, progress=False)
+        assert trainer.step == 200 and trainer.replay.size == 200
+        trainer.train()
+        runs.append(trainer)
+        assert trainer.step == 400 and RunDir(trainer.run.path).config().steps == 400
+    states = [load_torch(RunDir(t.run.path).latest() / "agent.pt") for t in runs]
+    same_state(states[0], states[1])
+    assert np.array_equal(runs[0].replay.obs[:400], runs[1].replay.obs[:400])
+    assert np.array_equal(runs[0].replay.obs[:200], first.replay.obs[:200])
+
+
+def test_pa_atla_adversary_resumes_its_random_start_stream() -> None:
+    """The director's PGD random starts continue after a resume where they left off, not from their seed."""
+    torch.manual_seed(0)
+    agent = SAC(4, 1, Identity()).requires_grad_(False)
+    normalizer = Normalizer(4)
+    normalizer.freeze()
+    director = Director(4, 1, DirectorConfig()).state_dict()
+    adversaries = [atla.PAATLA(0.3, start=1, every=100, steps=64, seed=3) for _ in range(2)]
+    adversaries[0].load_state_dict({"refreshes": 1, "director": director}, 4, 1)
+    obs = np.random.default_rng(0).normal(size=(6, 4)).astype(np.float32)
+    for o in obs[:3]:
+        adversaries[0].observe(agent, normalizer, o)
+    adversaries[1].load_state_dict(copy.deepcopy(adversaries[0].state_dict()), 4, 1)
+    seen = [[a.observe(agent, normalizer, o) for o in obs[3:]] for a in adversaries]
+    assert all(np.array_equal(x, y) for x, y in zip(*seen))
+    assert not np.array_equal(seen[0][0], obs[3])
 
 
 def test_checkpoint_keeps_only_complete_latest(tmp_path: Path) -> None:

@@ -74,6 +74,12 @@ def freeze_step(config: TrainConfig) -> float:
     return math.inf if config.norm_freeze == "never" else int(config.norm_freeze)
 
 
+def generators(module: torch.nn.Module) -> list[torch.Generator]:
+    """The torch generators a module keeps of its own (VQ's init and restart draws): RNG streams
+    outside torch's global one that a checkpoint must carry for a resume to continue bitwise."""
+    return [v for m in module.modules() for v in vars(m).values() if isinstance(v, torch.Generator)]
+
+
 def as_batch(x: np.ndarray) -> torch.Tensor:
     """numpy (B, ...) -> torch (1, B, ...): the agent's leading ensemble dimension."""
     return torch.as_tensor(x).unsqueeze(0)
@@ -124,7 +130,8 @@ class Trainer:
         extra = {} if self.adversary is None else {"atla": self.adversary.state_dict()}
         return {**agent_state(self.agent, self.normalizer),
                 "progress": {"step": self.step, "episodes": self.episodes, "best_eval": self.best_eval},
-                "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state}, **extra}
+                "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state,
+                        "modules": [g.get_state() for g in generators(self.agent)]}, **extra}
 
     def checkpoint(self) -> None:
         self.run.save_checkpoint(self.step, self.state(), self.replay)
@@ -137,6 +144,8 @@ class Trainer:
         self.step, self.episodes, self.best_eval = progress["step"], progress["episodes"], progress["best_eval"]
         torch.set_rng_state(state["rng"]["torch"])
         self.rng.bit_generator.state = state["rng"]["numpy"]
+        for g, saved in zip(generators(self.agent), state["rng"].get("modules", []), strict=False):
+            g.set_state(saved)  # (checkpoints from before they were saved continue from a fresh stream)
         if self.adversary is not None and "atla" in state:
             self.adversary.load_state_dict(state["atla"], self.agent.obs_dim, self.agent.act_dim)
 

@@ -62,8 +62,11 @@ class PAATLA:
         return normalizer.unnormalize(s_adv[0].numpy()).astype(obs.dtype)
 
     def state_dict(self) -> dict[str, Any]:
-        director = {} if self.attack is None else self.attack.director.state_dict()
-        return {"refreshes": self.refreshes, "director": director}
+        """The refresh count, the director and its PGD random-start stream (so a resume continues bitwise)."""
+        if self.attack is None:
+            return {"refreshes": self.refreshes, "director": {}}
+        return {"refreshes": self.refreshes, "director": self.attack.director.state_dict(),
+                "generator": self.attack.generator.get_state()}
 
     def load_state_dict(self, state: dict[str, Any], obs_dim: int, act_dim: int) -> None:
         self.refreshes = int(state["refreshes"])
@@ -71,6 +74,8 @@ class PAATLA:
             self.refreshes -= 1  # the attack is rebuilt with the seed it was trained with
             attack = self.make_attack()
             attack.use(state["director"], obs_dim, act_dim)
+            if "generator" in state:  # (checkpoints from before it was saved restart the stream)
+                attack.generator.set_state(state["generator"])
             self.attack, self.refreshes = attack, self.refreshes + 1
 
 
