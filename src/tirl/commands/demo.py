@@ -1,11 +1,12 @@
 """`tirl demo`: the main job — the shipped agents of InvertedPendulum-v5 and Hopper-v5 under all five attacks.
 
 Copies the shipped agents (agents/<env>/<method>/, each trained by `tirl train`; the commands are in
-agents/README.md and each agent's provenance.json) to --out, evaluates SAC, SAC-TIRL-BDR,
+agents/build.sh and each agent's provenance.json) to --out, evaluates SAC, SAC-TIRL-BDR,
 SAC-TIRL-VQ and SAC-TIRL-AED under Random, Action Diff, Min Q, Robust Sarsa and PA-AD at each
-environment's paper eps, gray-box and white-box, on paired episodes (the RS critics and PA-AD
-directors ship with the agents, so nothing is trained), writes report.md and report.png to --out and
-prints the tables.
+environment's paper eps, gray-box and white-box, and under worst-of (white-box only), on paired
+episodes (the RS critics and PA-AD directors ship with the agents, so nothing is trained), writes
+report.md and report.png to --out and prints the tables. The Hopper attackers were trained at a
+quarter of their default budget: their columns say so ("RS (budget 0.25)").
 """
 
 from __future__ import annotations
@@ -15,13 +16,18 @@ import dataclasses
 import shutil
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tirl.checkpoint import atomic_write
 from tirl.errors import UsageError
 
+if TYPE_CHECKING:  # the CLI imports torch-free; evaluation loads when the command runs
+    from tirl.evaluate import EvalSettings, MethodSummary, RunEvaluation
+
 ENVS = ("InvertedPendulum-v5", "Hopper-v5")
 METHODS = ("sac", "bdr", "vq")  # shipped runs; SAC-TIRL-AED is the sac run with its AE denoiser
 ATTACKER_BUDGET = {"InvertedPendulum-v5": 1.0, "Hopper-v5": 0.25}  # what the shipped attackers were trained with
+BEYOND = ("worst-of",)  # beyond the paper, white-box only: a column of the white-box tables
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,11 +53,31 @@ def progress(line: str) -> None:
     print(line, file=sys.stderr)
 
 
+def evaluate_all(runs: list[Path], settings: EvalSettings) -> list[RunEvaluation]:
+    """Per run, the paper's attacks under settings' threat models and BEYOND white-box, as one evaluation."""
+    from tirl.evaluate import evaluate
+
+    paper = evaluate(runs, settings, progress)
+    beyond = evaluate(runs, dataclasses.replace(settings, attacks=BEYOND, threats=("white",)), progress)
+    return [dataclasses.replace(p, arms=p.arms + b.arms) for p, b in zip(paper, beyond)]
+
+
+def table_columns(summaries: list[MethodSummary]) -> list[str]:
+    """Every column the summaries hold in the paper's order, a learned attack at a reduced budget
+    ("robust-sarsa@0.25") in its attack's place."""
+    from tirl.evaluate import column_attack
+    from tirl.table import ORDER
+
+    present = {c for s in summaries for c in s.scores} - {"attack-average"}
+    base = {c: column_attack(c) for c in present}
+    return sorted(present, key=lambda c: (ORDER.index(base[c]) if base[c] in ORDER else len(ORDER), c))
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     import torch
 
     from tirl.attacks import PAPER_ATTACKS
-    from tirl.evaluate import EvalSettings, aggregate, evaluate
+    from tirl.evaluate import EvalSettings, aggregate
     from tirl.plots import attack_bars
     from tirl.table import summary_tables
 
@@ -65,10 +91,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
         runs = {m: working_copy(args.agents, args.out, env_id, m) for m in METHODS}
         settings = EvalSettings(attacks=tuple(PAPER_ATTACKS), threats=("gray", "white"), episodes=args.episodes,
                                 budget=ATTACKER_BUDGET[env_id])
-        evaluations += evaluate(list(runs.values()), settings, progress)
-        evaluations += evaluate([runs["sac"]], dataclasses.replace(settings, defense="aed"), progress)
+        evaluations += evaluate_all(list(runs.values()), settings)
+        evaluations += evaluate_all([runs["sac"]], dataclasses.replace(settings, defense="aed"))
     summaries = aggregate(evaluations)
-    tables = summary_tables(summaries)
+    tables = summary_tables(summaries, table_columns(summaries))
     heading = f"# tirl demo: shipped agents, {args.episodes} paired episodes per arm\n\n"
     atomic_write(args.out / "report.md", lambda f: f.write((heading + tables + "\n").encode()))
     attack_bars(summaries, args.out / "report.png")
