@@ -46,7 +46,7 @@ BOOKKEEPING = ("seed", "eval_every", "eval_episodes", "checkpoint_every")  # do 
 SWEPT = {"bdr": "bin_width", "vq": "codebook_size"}  # the paper's ablation hyperparameters
 TRAIN_COST = "train_h"
 REPORT_LABELS = {TRAIN_COST: "Train (h / 1e6 steps)", "steps": "Steps", "seeds": "Seeds",
-                 "natural-gray": "Natural", "average-gray": "Average (gray-box)", "average-white": "Average (white-box)",
+                 "average-gray": "Average (gray-box)", "average-white": "Average (white-box)",
                  "worst-of-all-white": "Worst of all (white-box)", "worst-of-all-from": "Worst of all from",
                  "clears-sac": "CI above SAC's", "iqm:average": "Average: IQM [95% CI]",
                  "iqm:worst-paired": "Worst (paired): IQM [95% CI]", "poi:average": "Average: P(> SAC)",
@@ -530,7 +530,7 @@ def summaries(results: Results, cells: dict[Setting, dict[str, dict[str, Cell]]]
             attacks = every_attack(results, cells[setting], complete[setting]) if setting else {}
             for run, row in complete.get(setting, {}).items():
                 mine = per_run.setdefault(run, {})
-                mine.setdefault("natural-gray", row[NATURAL])
+                mine.setdefault(NATURAL, row[NATURAL])
                 mine[f"average-{threat}"] = row["average"]
                 if threat == "white":
                     full = cells[setting][run]
@@ -579,7 +579,7 @@ def summary_cells(summary: Summary, intervals: Intervals) -> Cells:
     return out
 
 
-SUMMARY_COLUMNS = ["seeds", "steps", "natural-gray", "average-gray", "average-white", "worst-of-all-white",
+SUMMARY_COLUMNS = ["seeds", "steps", NATURAL, "average-gray", "average-white", "worst-of-all-white",
                    "worst-of-all-from", "clears-sac"]
 SUMMARY_TITLE = "Summary (at each environment's paper eps, the paper's PGD settings; mean ± std over seeds)"
 SUMMARY_NOTE = ("Average: Natural and the paper's five attacks, as the paper. Worst of all: white-box, the per-state "
