@@ -3,8 +3,6 @@ the budget holds, the cache loads weights-only."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import torch
@@ -28,13 +26,12 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
-def prepared(one_thread, pendulum):
-    """A PA-AD director trained briefly, and the seconds it took."""
+def prepared(one_thread, pendulum) -> PAAD:
+    """A PA-AD director trained briefly (and cached in the context's cache directory)."""
     victim, context = pendulum
     attack = PAAD(EPS, seed=0, **SHORT)
-    start = time.perf_counter()
     attack.prepare(victim, context)
-    return attack, time.perf_counter() - start
+    return attack
 
 
 def untrained_victim(transform: Transform, threat: str) -> Victim:
@@ -85,7 +82,7 @@ def test_director_env_follows_the_threat_model(threat: str) -> None:
 
 
 def test_short_training_lowers_the_return(prepared, pendulum) -> None:
-    attack, _ = prepared
+    attack = prepared
     victim, context = pendulum
     clean = run_episodes(victim, context, SEEDS).returns
     attack.reset(len(SEEDS))
@@ -95,7 +92,7 @@ def test_short_training_lowers_the_return(prepared, pendulum) -> None:
 
 @pytest.mark.parametrize("threat", ["gray", "white"])
 def test_budget(prepared, pendulum, threat: str) -> None:
-    attack, _ = prepared
+    attack = prepared
     victim, context = pendulum
     v = Victim(victim.actor, victim.critic, BDR(0.05), threat)
     s = 3 * torch.randn(64, context.normalizer.dim, generator=torch.Generator().manual_seed(1))
@@ -106,20 +103,23 @@ def test_budget(prepared, pendulum, threat: str) -> None:
 
 
 def test_second_prepare_loads_the_cache_weights_only(prepared, pendulum, weights_only_flags, monkeypatch) -> None:
-    attack, first_seconds = prepared
+    """The cache is used, structurally: training the director (or building its PPO) raises."""
+    attack = prepared
     victim, context = pendulum
+
     def no_training(*args, **kwargs):
         raise AssertionError("a cached director must not be retrained")
 
+    monkeypatch.setattr(paad, "train_director", no_training)
     monkeypatch.setattr(paad, "PPO", no_training)
     again = PAAD(EPS, seed=0, **SHORT)
-    start = time.perf_counter()
     again.prepare(victim, context)
-    seconds = time.perf_counter() - start
-    assert seconds < 0.2 * first_seconds, (seconds, first_seconds)
     assert weights_only_flags and all(w is True for w in weights_only_flags)
     for a, b in zip(attack.director.state_dict().values(), again.director.state_dict().values(), strict=True):
         assert torch.equal(a, b)
     s = torch.randn(8, context.normalizer.dim)
     assert torch.equal(attack.direction(s), again.direction(s))
     assert len(list(context.cache_dir.glob("pa-ad-*.pt"))) == 1
+    other = PAAD(EPS / 2, seed=0, **SHORT)  # another key misses the cache: the patched training runs and raises
+    with pytest.raises(AssertionError, match="must not be retrained"):
+        other.prepare(victim, context)

@@ -7,7 +7,6 @@ import socket
 import subprocess
 import sys
 import textwrap
-import time
 
 import pytest
 
@@ -59,30 +58,38 @@ def test_claims_dead_owner_taken_over_live_owner_busy(tmp_path):
 
 WRITER = textwrap.dedent("""
     import sys, time
+    from pathlib import Path
     from tirl.experiments.store import Store
-    db, name, start = sys.argv[1], sys.argv[2], float(sys.argv[3])
+    db, name, barrier, writers, each = sys.argv[1], sys.argv[2], Path(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
     store = Store(db)
     claimed = store.claim("runs", "r1", "elsewhere:" + name)
-    while time.time() < start:
+    (barrier / name).touch()  # ready; then wait for every writer (however slowly the others started)
+    deadline = time.monotonic() + 600
+    while len(list(barrier.iterdir())) < writers:
+        if time.monotonic() > deadline:
+            sys.exit("the other writers never became ready")
         time.sleep(0.01)
-    for i in range(int(sys.argv[4])):
+    began = time.time()
+    for i in range(each):
         row = dict(run="r1", attack=name if i % 2 else "shared", eps=float(i), threat="gray", episodes=2,
                    options="{}", returns=[float(i)], lengths=[1], mean=float(i), action_diff=0.0,
                    unchanged=1.0, wall_s=0.0, prepare_s=0.0)
         store.upsert_evaluation(row)
-    print(claimed)
+    print(claimed, began, time.time())
 """)
 
 
 def test_four_workers_writing_2000_evaluations_lose_nothing_and_duplicate_nothing(tmp_path):
-    db, names, each = tmp_path / "t.db", ("a", "b", "c", "d"), 1000
+    db, names, each, barrier = tmp_path / "t.db", ("a", "b", "c", "d"), 1000, tmp_path / "ready"
     Store(db).register_run(RUN)
-    start = time.time() + 5.0
-    procs = [subprocess.Popen([sys.executable, "-c", WRITER, str(db), name, str(start), str(each)],
+    barrier.mkdir()
+    procs = [subprocess.Popen([sys.executable, "-c", WRITER, str(db), name, str(barrier), str(len(names)), str(each)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for name in names]
-    outs = [p.communicate(timeout=300) for p in procs]
+    outs = [p.communicate(timeout=900) for p in procs]
     assert [p.returncode for p in procs] == [0] * 4, [o[1][-500:] for o in outs]
-    assert sorted(o[0].strip() for o in outs) == ["busy"] * 3 + ["claimed"]  # one job, one owner
+    claims, began, ended = zip(*(o[0].split() for o in outs))
+    assert sorted(claims) == ["busy"] * 3 + ["claimed"]  # one job, one owner
+    assert max(map(float, began)) < min(map(float, ended))  # the four writers were writing at the same time
     rows = Store(db).evaluations()
     keys = [(r["attack"], r["eps"]) for r in rows]
     assert len(keys) == len(set(keys)) == 4 * each // 2 + each // 2  # each worker's odd cells, the shared even once
