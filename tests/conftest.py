@@ -7,21 +7,27 @@ lock per agent makes the first worker that needs it train it while the other wai
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import shutil
 from pathlib import Path
 from typing import Callable
 
-import pytest
 import numpy as np
+import pytest
 import torch
 from filelock import FileLock
 
 from tirl.attacks import AttackContext, Victim
+from tirl.checkpoint import read_json
 from tirl.run import RunDir, TrainConfig, agent_state, build_agent, load_agent
 from tirl.train import resume, start
 
 PENDULUM = "InvertedPendulum-v5"
+# The learning bar every shared trained agent must clear: mean deterministic return over 10 evaluation
+# episodes (+1 per step balanced, capped at 1000 steps), i.e. it balances nearly every episode to the cap;
+# an untrained network drops the pole within a few steps (return < 50; tests/test_shipped_agents.py).
 LEARNED = 950.0
 
 
@@ -57,10 +63,20 @@ def trained_pendulum(tmp_path_factory) -> Callable[[str], Path]:
                 trainer = resume(path, progress=False)
                 if trainer.best_eval < LEARNED and trainer.step < trainer.config.steps:
                     trainer.train(stop_at_return=LEARNED)
+        score = checkpoint_return(path)
+        assert score >= LEARNED, (f"the {defense} pendulum fixture never learned: its checkpointed agent scores "
+                                  f"{score:.1f} < {LEARNED}; tests on it would test an untrained agent")
         done[defense] = path
         return path
 
     return get
+
+
+def checkpoint_return(run: Path) -> float:
+    """The mean return of the evaluation at the run's checkpoint step: the score of the agent tests load."""
+    step = read_json(run / "checkpoints" / "latest.json")["step"]
+    evals = [json.loads(line) for line in (run / "evals.jsonl").read_text().splitlines()]
+    return next((e["mean"] for e in reversed(evals) if e["step"] == step), -math.inf)
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import LEARNED, PENDULUM, pendulum_config, same_state
+from conftest import LEARNED, PENDULUM, checkpoint_return, pendulum_config, same_state
 from tirl.agent import atla
 from tirl.agent.sac import SAC, SACConfig
 from tirl.attacks.paad import Director, DirectorConfig
@@ -40,6 +40,15 @@ def test_vq_agent_learns_pendulum(trained_pendulum) -> None:
     agent, normalizer, _ = load_agent(run)
     reloaded = evaluate_policy(agent, normalizer, PENDULUM, len(evals[-1]["returns"]))
     assert reloaded == evals[-1]["returns"] and np.mean(reloaded) >= LEARNED  # the saved agent is the one that learned
+
+
+def test_the_fixture_bar_scores_the_checkpointed_agent(tmp_path: Path) -> None:
+    """The shared fixtures' learning bar reads the evaluation of the agent the checkpoint holds, not the best one."""
+    trainer = start(tiny(steps=300, eval_every=100, eval_episodes=2), tmp_path / "run", progress=False)
+    trainer.train()
+    evals = [json.loads(line) for line in (tmp_path / "run" / "evals.jsonl").read_text().splitlines()]
+    assert [e["step"] for e in evals] == [100, 200, 300]
+    assert checkpoint_return(tmp_path / "run") == evals[-1]["mean"] < LEARNED  # 300 steps do not balance
 
 
 @pytest.mark.parametrize("defense", ["none", "bdr", "vq"])
