@@ -7,6 +7,7 @@ import pickle
 import warnings
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -26,7 +27,7 @@ from tirl.integrations.sb3 import (CodebookCallback, TIRLPPOPolicy, TIRLSACPolic
                                    actor_transform, transform_spec)
 from tirl.integrations.sb3_import import import_model, load_sb3, read_vecnormalize
 
-SMALL = {"net_arch": [32, 32]}
+SMALL = {"net_arch": [32, 32], "activation_fn": torch.nn.ReLU}  # PPO's default is Tanh
 
 
 def vec_env(seed: int = 0) -> VecNormalize:
@@ -197,6 +198,50 @@ def test_vecnormalize_reader_runs_no_code_from_the_pickle(tmp_path: Path) -> Non
 
 def test_import_rejects_what_it_cannot_represent(tmp_path: Path, capsys, one_thread) -> None:
     assert main(["sb3", "import", str(tmp_path / "missing.zip"), "--env", PENDULUM, "--out", str(tmp_path / "r")]) == 2
-    PPO("MlpPolicy", vec_env(), policy_kwargs=SMALL).save(tmp_path / "ppo.zip")
-    assert main(["sb3", "import", str(tmp_path / "ppo.zip"), "--env", PENDULUM, "--out", str(tmp_path / "r")]) == 2
-    assert "PPO has no Q critic" in capsys.readouterr().err
+    PPO("MlpPolicy", vec_env(), use_sde=True, policy_kwargs=SMALL).save(tmp_path / "sde.zip")
+    assert main(["sb3", "import", str(tmp_path / "sde.zip"), "--env", PENDULUM, "--out", str(tmp_path / "r")]) == 2
+    assert "without gSDE" in capsys.readouterr().err
+    PPO("MlpPolicy", vec_env(), policy_kwargs={"net_arch": [8]}).save(tmp_path / "tanh.zip")
+    assert main(["sb3", "import", str(tmp_path / "tanh.zip"), "--env", PENDULUM, "--out", str(tmp_path / "r")]) == 2
+    assert "only ReLU" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("raw_bounds", [False, True])
+def test_ppo_import_acts_like_the_sb3_model(tmp_path: Path, raw_bounds: bool, one_thread) -> None:
+    """PPO's deterministic action is its mean clipped to the bounds; on tirl's env ([-1, 1] mapped onto the
+    bounds) the imported agent takes the same action, whether SB3 saw [-1, 1] or the raw [-3, 3]."""
+    env = VecNormalize(DummyVecEnv([lambda: gym.make(PENDULUM)]), norm_reward=False) if raw_bounds else vec_env()
+    model = PPO(TIRLPPOPolicy, env, n_steps=64, batch_size=32, n_epochs=1, seed=0,
+                policy_kwargs={**SMALL, "transform": transform_spec("vq", codebook_size=16)})
+    model.learn(64, callback=CodebookCallback())
+    with torch.no_grad():
+        model.policy.log_std.fill_(-0.7)
+        model.policy.action_net.weight.normal_(0, 3, generator=torch.Generator().manual_seed(0))
+        model.policy.action_net.bias.fill_(3.0 if raw_bounds else 1.0)  # about half the actions beyond the bound
+    model.save(tmp_path / "ppo.zip")
+    env.save(tmp_path / "vecnormalize.pkl")
+    agent, normalizer, config = load_sb3(tmp_path / "ppo.zip", PENDULUM, tmp_path / "vecnormalize.pkl")
+    assert (config.origin, config.defense, config.codebook_size) == ("sb3-ppo", "vq", 16)
+    assert torch.equal(agent.transform.codebook, actor_transform(model.policy).codebook)
+    s = np.random.default_rng(0).normal(0, 1.5, (64, 4)).astype(np.float32)
+    sb3_action, _ = model.predict(s, deterministic=True)
+    low, high = (-3.0, 3.0) if raw_bounds else (-1.0, 1.0)
+    unit = agent.act(torch.as_tensor(s)[None], deterministic=True)[0].numpy()
+    np.testing.assert_allclose(low + (unit + 1) / 2 * (high - low), sb3_action, atol=1e-4)
+    assert 0 < (np.abs(unit) == 1).mean() < 1  # the clip is exercised on some states, not all
+    _, log_std = agent.actor(agent.transform(torch.as_tensor(s))[None])
+    np.testing.assert_allclose(log_std[0].detach().numpy(), -0.7 - np.log((high - low) / 2), atol=1e-5)
+
+
+def test_imported_ppo_is_evaluated_by_attacks_without_q_and_refused_by_min_q(tmp_path: Path, capsys,
+                                                                            one_thread) -> None:
+    PPO("MlpPolicy", vec_env(), n_steps=64, batch_size=32, policy_kwargs=SMALL).save(tmp_path / "ppo.zip")
+    run = str(tmp_path / "run")
+    assert main(["sb3", "import", str(tmp_path / "ppo.zip"), "--env", PENDULUM, "--out", run]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", run, "--attacks", "random,action-diff", "--episodes", "2", "--max-steps", "20",
+                 "--eps", "0.3"]) == 0
+    assert "| SB3-PPO |" in capsys.readouterr().out
+    assert main(["evaluate", run, "--attacks", "min-q", "--episodes", "1", "--max-steps", "5"]) == 2
+    last = capsys.readouterr().err.splitlines()[-1]  # after the clean arm, which needs no critic
+    assert last.startswith("tirl: error: ") and "no Q critic" in last

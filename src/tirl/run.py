@@ -70,7 +70,7 @@ class TrainConfig:
     atla_every: int | None = None  # steps between director trainings (default: a quarter of the post-warm-up steps)
     precision: str = "fp32"  # "bf16": the SAC update's matmuls under bf16 autocast (tirl.agent.sac)
     action_range: str = "env"  # "unit": the policy's [-1, 1] sent unscaled (tirl.envs; the official code's)
-    origin: str = "tirl"  # "tirl", or "sb3-sac" / "sb3-td3" for a model imported by `tirl sb3 import`
+    origin: str = "tirl"  # "tirl", or "sb3-sac" / "sb3-td3" / "sb3-ppo" for a model imported by `tirl sb3 import`
     sac: SACConfig = field(default_factory=SACConfig)
 
     def resolved(self) -> "TrainConfig":
@@ -146,7 +146,12 @@ def build_agent(config: TrainConfig) -> tuple[SAC, Normalizer]:
     transform = make_transform(config.defense, obs_dim, bin_width=config.bin_width,
                                codebook_size=config.codebook_size, bdr_mode=config.bdr_mode,
                                vq_mode=config.vq_mode)
-    return SAC(obs_dim, act_dim, transform, config.sac, bf16=config.precision == "bf16"), Normalizer(obs_dim)
+    agent = SAC(obs_dim, act_dim, transform, config.sac, bf16=config.precision == "bf16")
+    if config.origin == "sb3-ppo":  # an imported PPO model: clipped Gaussian actor, no Q critic
+        from tirl.integrations.sb3_import import as_ppo
+
+        as_ppo(agent)
+    return agent, Normalizer(obs_dim)
 
 
 class RunDir:

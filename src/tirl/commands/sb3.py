@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", type=Path, required=True, help="directory for model.zip and vecnormalize.pkl")
     t.set_defaults(func=cmd_train)
-    i = verbs.add_parser("import", help="make a tirl run directory from an SB3 SAC/TD3 .zip, for tirl evaluate")
+    i = verbs.add_parser("import", help="make a tirl run directory from an SB3 SAC/TD3/PPO .zip, for tirl evaluate")
     i.add_argument("model", type=Path, metavar="MODEL.zip")
     i.add_argument("--env", required=True, help=f"one of {', '.join(PRESETS)}")
     i.add_argument("--vecnormalize", type=Path, metavar="FILE",

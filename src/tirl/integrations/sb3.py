@@ -237,7 +237,8 @@ def train(algo: str, env_id: str, defense: str, out: Path, *, steps: int, bin_wi
     env.seed(seed)
     cls, policy = algos[algo]
     extra = {} if algo == "ppo" else {"learning_starts": p.warmup_steps if learning_starts is None else learning_starts}
-    model = cls(policy, env, policy_kwargs={"transform": spec}, seed=seed, **extra)
+    model = cls(policy, env, policy_kwargs={"transform": spec, "activation_fn": torch.nn.ReLU}, seed=seed,
+                **extra)  # ReLU, as tirl's networks (PPO's default is Tanh), so `tirl sb3 import` takes every model
     model.learn(steps, callback=CodebookCallback())
     paths = {"model": out / "model.zip", "vecnormalize": out / "vecnormalize.pkl"}
     out.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""Stable-Baselines3 SAC and TD3 models as tirl agents, so `tirl evaluate` and every attack take them.
+"""Stable-Baselines3 SAC, TD3 and PPO models as tirl agents, so `tirl evaluate` and the attacks take them.
 
 `import_model` reads an SB3 .zip without unpickling anything: the JSON `data` entry (policy kwargs,
 timesteps, gamma) and `policy.pth` through torch's weights-only loader. The weights are copied into
@@ -6,8 +6,13 @@ tirl's networks: the SB3 actor's mu and log_std heads become the tirl actor's la
 actor's pre-tanh output is the mean, with log-std 0, so Action Diff's KL is half the squared change
 of the pre-squash action), critics qf0/qf1 become the twin critic, and a TIRL policy's BDR or VQ
 (`tirl.integrations.sb3`) becomes the agent's T. SB3 squashed policies and critics work on
-actions in [-1, 1] rescaled to the bounds, as tirl's do. PPO has no Q critic and no tanh policy, so
-it is attacked with its own tools (the `AttackedObservation` wrapper) rather than imported.
+actions in [-1, 1] rescaled to the bounds, as tirl's do.
+
+PPO (Gaussian MlpPolicy, no gSDE): its deterministic action is the mean clipped to the action bounds,
+not tanh(mean), so its actor is a `ClippedActor` whose mean is SB3's rescaled to tirl's [-1, 1] frame
+(the bounds read from the model's saved action space), and its state-independent log-std becomes the
+head's bias. PPO has no Q critic: attacks that need one (Min Q and those scoring states by Q) refuse it
+with one line (`NoCritic`); Random, Action Diff, Robust Sarsa and PA-AD attack it.
 
 VecNormalize statistics: SB3 saves them as a pickle, which can run code when loaded. They are read
 here by a restricted unpickler that builds only numpy arrays, dtypes and scalars and turns every
@@ -30,14 +35,18 @@ from typing import Any
 import numpy as np
 import torch
 
-from tirl.agent.networks import EnsembleLinear
+from torch import nn
+
+from tirl.agent.networks import Actor, EnsembleLinear
 from tirl.agent.sac import SAC, SACConfig
 from tirl.envs import spaces
 from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 from tirl.run import RunDir, TrainConfig, agent_state, build_agent
 
-ALGOS = ("sac", "td3")
+ALGOS = ("sac", "td3", "ppo")
+TRANSFORM_PREFIX = {"sac": "actor.features_extractor.transform.", "td3": "actor.features_extractor.transform.",
+                    "ppo": "pi_features_extractor.transform."}
 _SAFE_GLOBALS = {(m, n) for m in ("numpy", "numpy.core.multiarray", "numpy._core.multiarray", "numpy.core.numeric",
                                    "numpy._core.numeric")
                  for n in ("ndarray", "dtype", "_reconstruct", "scalar", "_frombuffer")}
@@ -132,24 +141,42 @@ def _set(layer: EnsembleLinear, members: list[tuple[torch.Tensor, torch.Tensor]]
 
 
 def algo_of(policy: dict[str, torch.Tensor]) -> str:
-    """sac or td3, from the policy's parameter names."""
+    """sac, td3 or ppo, from the policy's parameter names."""
     if "actor.log_std.weight" in policy:
         return "sac"
     if "actor_target.mu.0.weight" in policy:
         return "td3"
-    raise UsageError("only SB3 SAC (without gSDE) and TD3 models can be imported; PPO has no Q critic "
-                     "(attack it with tirl.attacks.wrapper.AttackedObservation)")
+    if "action_net.weight" in policy and policy.get("log_std", torch.zeros(0, 0)).dim() == 1:
+        return "ppo"
+    raise UsageError("only SB3 SAC (without gSDE), TD3 and PPO (Gaussian, without gSDE) models can be imported")
 
 
-def actor_layers(policy: dict[str, torch.Tensor], algo: str) -> list[list[tuple[torch.Tensor, torch.Tensor]]]:
+def action_bounds(data: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """The (low, high) of the model's Box action space, from the readable fields SB3 saves beside its pickle."""
+    try:
+        space = data["action_space"]
+        return tuple(np.array(space[k].strip("[]").split(), dtype=np.float32) for k in ("low", "high"))
+    except (KeyError, AttributeError, ValueError):
+        raise UsageError("the PPO model's action space has no readable Box bounds") from None
+
+
+def actor_layers(policy: dict[str, torch.Tensor], algo: str,
+                 data: dict[str, Any]) -> list[list[tuple[torch.Tensor, torch.Tensor]]]:
     """The tirl actor's layers (one member each): hidden layers, then [mu | log_std] as one layer."""
     if algo == "sac":
         hidden = _linears(policy, "actor.latent_pi.")
         mu, log_std = (policy["actor.mu.weight"], policy["actor.mu.bias"]), (policy["actor.log_std.weight"],
                                                                              policy["actor.log_std.bias"])
-    else:
+    elif algo == "td3":
         *hidden, mu = _linears(policy, "actor.mu.")
         log_std = (torch.zeros_like(mu[0]), torch.zeros_like(mu[1]))
+    else:
+        hidden = _linears(policy, "mlp_extractor.policy_net.")
+        low, high = (torch.as_tensor(b) for b in action_bounds(data))
+        center, half = (high + low) / 2, (high - low) / 2  # SB3 acts in env units, tirl in [-1, 1]
+        weight, bias = policy["action_net.weight"], policy["action_net.bias"]
+        mu = (weight / half[:, None], (bias - center) / half)
+        log_std = (torch.zeros_like(weight), policy["log_std"] - half.log())
     head = (torch.cat([mu[0], log_std[0]]), torch.cat([mu[1], log_std[1]]))
     return [[layer] for layer in [*hidden, head]]
 
@@ -162,12 +189,13 @@ def critic_layers(policy: dict[str, torch.Tensor], prefix: str) -> list[list[tup
                                        strict=True)]
 
 
-def transform_settings(data: dict[str, Any]) -> dict[str, Any]:
+def transform_settings(data: dict[str, Any], algo: str) -> dict[str, Any]:
     """TrainConfig defense fields from a TIRL policy's saved `transform` kwarg (none for plain SB3)."""
     kwargs = data.get("policy_kwargs", {})
-    activation = str(kwargs.get("activation_fn", "ReLU"))
+    activation = str(kwargs.get("activation_fn", "Tanh" if algo == "ppo" else "ReLU"))  # SB3's defaults
     if "ReLU" not in activation:
-        raise UsageError(f"only ReLU SB3 networks can be imported, this model uses {activation}")
+        raise UsageError(f"only ReLU SB3 networks can be imported, this model uses {activation} "
+                         "(train with policy_kwargs activation_fn=torch.nn.ReLU)")
     spec = kwargs.get("transform")
     if spec is None:
         return {"defense": "none"}
@@ -178,11 +206,11 @@ def to_tirl(env_id: str, data: dict[str, Any], policy: dict[str, torch.Tensor],
             variables: dict[str, Any]) -> tuple[SAC, TrainConfig]:
     """A tirl SAC agent (eval-ready) holding the SB3 model's actor, critics and T, and its config."""
     algo = algo_of(policy)
-    actor = actor_layers(policy, algo)
+    actor = actor_layers(policy, algo, data)
     hidden = tuple(int(w.shape[0]) for [(w, _)] in actor[:-1])
-    settings = transform_settings(data)
+    settings = transform_settings(data, algo)
     if settings["defense"] == "vq":
-        settings["codebook_size"] = int(policy["actor.features_extractor.transform.codebook"].shape[0])
+        settings["codebook_size"] = int(policy[TRANSFORM_PREFIX[algo] + "codebook"].shape[0])
     config = TrainConfig(env_id=env_id, **settings, steps=max(int(data.get("num_timesteps", 1)), 1),
                          warmup_steps=int(data.get("learning_starts", 0)), origin=f"sb3-{algo}",
                          sac=SACConfig(hidden=hidden, gamma=float(data.get("gamma", 0.99)),
@@ -194,15 +222,37 @@ def to_tirl(env_id: str, data: dict[str, Any], policy: dict[str, torch.Tensor],
     agent, _ = build_agent(config)
     for layer, members in zip(agent.actor.net.layers, actor, strict=True):
         _set(layer, members)
-    for net, prefix in ((agent.critic, "critic"), (agent.critic_target, "critic_target")):
+    for net, prefix in ((agent.critic, "critic"), (agent.critic_target, "critic_target")) if algo != "ppo" else ():
         for layer, members in zip(net.net.layers, critic_layers(policy, prefix), strict=True):
             _set(layer, members)
-    prefix = "actor.features_extractor.transform."
+    prefix = TRANSFORM_PREFIX[algo]
     agent.transform.load_state_dict({k[len(prefix):]: v for k, v in policy.items() if k.startswith(prefix)})
     if "log_ent_coef" in variables:
         with torch.no_grad():
             agent.log_alpha.copy_(variables["log_ent_coef"].detach().reshape(1))
     return agent.eval(), config
+
+
+class ClippedActor(Actor):
+    """A PPO policy as tirl's actor: Gaussian (mean, log-std) in [-1, 1] units; it acts clip(mean, -1, 1)."""
+
+    def deterministic(self, x: torch.Tensor) -> torch.Tensor:
+        return self(x)[0].clamp(-1.0, 1.0)
+
+
+class NoCritic(nn.Module):
+    """Stands where a PPO model would need a Q critic: an attack that asks for Q values gets one clear line."""
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        raise UsageError("this agent is an imported SB3 PPO model, which has no Q critic; attacks that need one "
+                         "(min-q, worst-of, the searches) cannot run; valid: random, action-diff, robust-sarsa, pa-ad")
+
+
+def as_ppo(agent: SAC) -> SAC:
+    """Give a freshly built agent a PPO model's parts: the clipped actor and no Q critic."""
+    agent.actor = ClippedActor(agent.ensemble, agent.obs_dim, agent.act_dim, agent.config.hidden)
+    agent.critic = NoCritic()
+    return agent
 
 
 def load_sb3(model: Path, env_id: str, vecnormalize: Path | None = None) -> tuple[SAC, Normalizer, TrainConfig]:
