@@ -22,8 +22,8 @@ and PPO's first rollout acts on a constant input. Whether the codebook is initia
 keeps training the loaded codebook; a VQ policy trained without the callback warns.
 
 Without VecNormalize the transformation sees raw observations, and BDR bin widths, the codebook
-and attack eps are in raw units. `tirl sb3 import` turns a trained SAC or TD3 model into a tirl run
-directory, so `tirl evaluate` and every attack take it (`tirl.integrations.sb3_import`).
+and attack eps are in raw units. `tirl sb3 import` turns a trained SAC, TD3 or PPO model into a tirl run
+directory, so `tirl evaluate` and the attacks take it (`tirl.integrations.sb3_import`).
 """
 
 from __future__ import annotations
