@@ -1,4 +1,5 @@
-"""Adaptive attacks (codeword, bin-flip, random-search): budget, T really moved, strength vs Min Q; `tirl certify`."""
+"""Adaptive attacks (codeword, bin-flip, random-search): budget, T moved only off certified states, never better
+for the agent than no attack, strength vs Min Q, white-box only; `tirl certify`."""
 
 from __future__ import annotations
 
