@@ -80,8 +80,9 @@ def reacher(defense: str, steps: int, **kw) -> TrainConfig:
 
 
 @pytest.mark.usefixtures("one_thread")
-@pytest.mark.parametrize("defense, kw", [("none", {"norm_freeze": "never"}), ("bdr", {"sa_reg": 0.5, "sa_ramp": 50}), ("vq", {})],
-                         ids=["sac-never-frozen", "bdr+sa", "vq"])
+@pytest.mark.parametrize("defense, kw", [("none", {"norm_freeze": "never"}),
+                                        ("bdr", {"sa_reg": 0.5, "sa_ramp": 50}),  # a fixed ramp, not one from steps
+                                        ("vq", {})], ids=["sac-never-frozen", "bdr+sa", "vq"])
 def test_resume_restores_every_state_and_continues_as_the_uninterrupted_run(tmp_path: Path, defense: str,
                                                                              kw: dict) -> None:
     full = start(reacher(defense, 400, **kw), tmp_path / "full", progress=False)
