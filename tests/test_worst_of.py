@@ -73,6 +73,7 @@ def test_the_played_state_scores_lowest_of_every_candidate_and_component(method:
 
 
 def test_every_candidate_passes_the_eps_check(monkeypatch) -> None:
+    """Each candidate is checked where it is made (candidates() raises), not only the state played."""
     victim, normalizer = shipped("bdr")
     s = states(victim, normalizer, n=4)
     quick = {"seed": 0, "pgd_steps": 3, "search_iterations": 2}
@@ -81,10 +82,10 @@ def test_every_candidate_passes_the_eps_check(monkeypatch) -> None:
     leaky = WorstOf(EPS, **quick)
     monkeypatch.setattr(leaky.searches["bin-flip"], "perturb", lambda victim, s: s + 1.5 * EPS)
     with pytest.raises(BudgetViolation):
-        leaky(victim, s)
+        leaky.candidates(victim, s)
     monkeypatch.setattr("tirl.attacks.worst_of.pgd_maximize", lambda f, start, eps, *args: start + 1.5 * eps)
     with pytest.raises(BudgetViolation):
-        WorstOf(EPS, **quick)(victim, s)
+        WorstOf(EPS, **quick).candidates(victim, s)
 
 
 def test_worst_of_is_reproducible_from_its_seed() -> None:

@@ -41,6 +41,7 @@ class WorstOf(SearchAttack):
         super().__init__(eps, "min-q")
         if pgd_restarts < 0:
             raise UsageError(f"worst-of pgd_restarts must be >= 0, got {pgd_restarts}")
+        # the gradient attacks lend their objectives; their PGD runs batched in gradient_runs
         self.min_q = MinQ(eps, steps=pgd_steps, pre_squash=STRONG_PGD["pre_squash"])
         self.action_diff = ActionDiff(eps, steps=pgd_steps, pre_squash=STRONG_PGD["pre_squash"])
         self.pgd = PGDConfig(steps=pgd_steps, step_size=strong_step(eps, pgd_steps),
