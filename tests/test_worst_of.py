@@ -1,4 +1,4 @@
-"""worst-of: per state no component (nor s itself) scores lower on the critics; eps checked; paired episodes."""
+"""worst-of: per state no component (nor s) scores lower on the critics; eps checked; paired episodes; min-q-strong."""
 
 from __future__ import annotations
 
@@ -9,9 +9,10 @@ import pytest
 import torch
 
 from tirl.attacks import BudgetViolation, Victim, check_budget, make_attack
+from tirl.attacks.pgd import PGDConfig
 from tirl.attacks.worst_of import WorstOf
 from tirl.envs import make_env
-from tirl.evaluate import ArmResult, episode_seeds, run_arm
+from tirl.evaluate import ArmResult, attack_options, episode_seeds, run_arm
 from tirl.normalizer import Normalizer
 from tirl.run import load_agent
 
@@ -86,6 +87,18 @@ def test_every_candidate_passes_the_eps_check(monkeypatch) -> None:
     monkeypatch.setattr("tirl.attacks.worst_of.pgd_maximize", lambda f, start, eps, *args: start + 1.5 * eps)
     with pytest.raises(BudgetViolation):
         WorstOf(EPS, **quick).candidates(victim, s)
+
+
+def test_min_q_strong_is_a_fixed_preset_that_lowers_q_more_than_the_papers_min_q() -> None:
+    """The PGD flags of `tirl evaluate` (for the paper's columns) cannot weaken the strong column."""
+    assert attack_options("min-q-strong", {"steps": 10, "restarts": 0, "keep_best": False}, 7) == {"seed": 7}
+    strong = make_attack("min-q-strong", EPS, seed=0)
+    assert strong.config == PGDConfig(steps=50, step_size=2.5 * EPS / 50, restarts=2, keep_best=True)
+    assert strong.pre_squash and make_attack("min-q", EPS).config == PGDConfig()  # the paper's protocol stays
+    victim, normalizer = shipped("bdr")
+    s = states(victim, normalizer)
+    paper = critic_score(victim, s, make_attack("min-q", EPS, seed=0)(victim, s))
+    assert critic_score(victim, s, strong(victim, s)).mean() < paper.mean()
 
 
 def test_worst_of_is_reproducible_from_its_seed() -> None:
