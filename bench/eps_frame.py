@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from tirl.certificates import clean_states
-from tirl.evaluate import episode_seeds
+from tirl.evaluation import episode_seeds
 from tirl.presets import preset
 from tirl.run import load_agent
 

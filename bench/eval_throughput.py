@@ -1,6 +1,6 @@
 """Evaluation throughput under Min Q (PGD-10) on Hopper-v5: lockstep batch vs one state at a time vs clean.
 
-All loops run the same evaluator (`tirl.evaluate.run_arm`) on an untrained Hopper agent: the batched
+All loops run the same evaluator (`tirl.evaluation.run_arm`) on an untrained Hopper agent: the batched
 one plays all N episodes in lockstep, so each PGD step is one computation over the live episodes;
 the baseline plays the episodes one after another, attacking a single state per step; the clean
 run plays the same N episodes in lockstep without an attack (performance issue, target 4).
@@ -20,7 +20,7 @@ import torch
 from tirl.attacks import Victim
 from tirl.attacks.pgd import MinQ
 from tirl.envs import make_env
-from tirl.evaluate import ArmResult, episode_seeds, run_arm
+from tirl.evaluation import ArmResult, episode_seeds, run_arm
 from tirl.presets import preset
 from tirl.run import TrainConfig, build_agent
 

@@ -100,7 +100,7 @@ def play(pipe: Pipeline, episodes: int, eps: float | None, options: dict) -> lis
 
 def worst_of_returns(run: Path, denoiser: str | None, episodes: int, eps: float) -> list[float]:
     """worst-of's returns on the same episodes, by `tirl.evaluate` on a scratch copy (agents/ stays untouched)."""
-    from tirl.evaluate import EvalSettings, evaluate
+    from tirl.evaluation import EvalSettings, evaluate
 
     with tempfile.TemporaryDirectory() as scratch:
         copy = Path(shutil.copytree(run, Path(scratch) / run.name, ignore=shutil.ignore_patterns("evals")))

@@ -17,7 +17,7 @@ from tirl.certify import certified
 from tirl.cli import main
 from tirl.envs import make_env
 from tirl.errors import UsageError
-from tirl.evaluate import EvalSettings, evaluate
+from tirl.evaluation import EvalSettings, evaluate
 from tirl.run import load_agent
 from tirl.transforms import BDR, VQ, Identity
 

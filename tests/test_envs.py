@@ -14,7 +14,7 @@ from tirl import envs
 from tirl.attacks import AttackContext
 from tirl.envs import make_env
 from tirl.errors import UsageError
-from tirl.evaluate import Subject, load_run
+from tirl.evaluation import Subject, load_run
 from tirl.normalizer import Normalizer
 from tirl.run import TrainConfig
 from tirl.train import start

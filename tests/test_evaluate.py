@@ -14,7 +14,7 @@ import torch
 from tirl.attacks import ATTACKS, Attack, AttackContext, Victim
 from tirl.cli import main
 from tirl.envs import make_env
-from tirl.evaluate import (ArmResult, EvalSettings, RunEvaluation, aggregate, episode_seeds, evaluate, group_key,
+from tirl.evaluation import (ArmResult, EvalSettings, RunEvaluation, aggregate, episode_seeds, evaluate, group_key,
                            run_arm, summary_json)
 from tirl.run import RunDir, TrainConfig, load_agent
 from tirl.table import markdown_table, near_best, summary_tables
@@ -73,7 +73,7 @@ class Recorder(Attack):
 def test_learned_attacks_are_prepared_and_reset_and_a_null_attack_matches_the_clean_arm(tmp_path: Path,
                                                                                         monkeypatch) -> None:
     monkeypatch.setitem(ATTACKS, "recorder", f"{Recorder.__module__}:Recorder")
-    monkeypatch.setattr("tirl.evaluate.LEARNED_ATTACKS", ("recorder",))
+    monkeypatch.setattr("tirl.evaluation.LEARNED_ATTACKS", ("recorder",))
     monkeypatch.setattr(Recorder, "calls", [])
     run = untrained_run(tmp_path / "run")
     settings = dataclasses.replace(QUICK, attacks=("recorder",), seed=7, budget=0.5)

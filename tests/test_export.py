@@ -10,7 +10,7 @@ import pytest
 
 from tirl.checkpoint import load_torch, read_json
 from tirl.cli import main
-from tirl.evaluate import EvalSettings, evaluate
+from tirl.evaluation import EvalSettings, evaluate
 from tirl.export import export_run, train_command
 from tirl.run import RunDir, TrainConfig
 

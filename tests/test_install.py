@@ -7,6 +7,7 @@ evaluation under attacks that need Stable-Baselines3 (PA-AD) and a certificate r
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -54,9 +55,10 @@ def test_core_install_runs_train_evaluate_and_certify(tmp_path: Path) -> None:
     run(bin_dir / "tirl", "train", "--env", "InvertedPendulum-v5", "--defense", "vq", "--codebook-size", "50",
         "--steps", "300", "--warmup", "100", "--eval-every", "300", "--checkpoint-every", "300", "--threads", "1",
         "--out", tmp_path / "run", cwd=tmp_path)
-    table = run(bin_dir / "tirl", "evaluate", tmp_path / "run", "--attacks", "random,min-q,pa-ad",
-                "--attack-budget", "0.001", "--episodes", "1", "--max-steps", "50", cwd=tmp_path)
-    assert "SAC-TIRL-VQ" in table and "PA-AD" in table.upper()
+    [summary] = json.loads(run(bin_dir / "tirl", "evaluate", tmp_path / "run", "--attacks", "random,min-q,pa-ad",
+                               "--attack-budget", "0.001", "--episodes", "1", "--max-steps", "50", "--json",
+                               cwd=tmp_path))
+    assert summary["method"] == "SAC-TIRL-VQ" and any(column.startswith("pa-ad") for column in summary["scores"])
     assert "certified steps" in run(bin_dir / "tirl", "certify", tmp_path / "run", "--episodes", "1",
                                     "--max-steps", "50", cwd=tmp_path)
     print(f"core install {installed - start:.0f} s, commands {time.perf_counter() - installed:.0f} s",

@@ -20,14 +20,14 @@ import pytest
 import torch
 
 from tirl import checkpoint
-from tirl import evaluate as evaluation
+from tirl import evaluation
 from tirl.agent.sac import SAC
 from tirl.attacks import ADAPTIVE_ATTACKS, ATTACKS, AttackContext, Victim, make_attack
 from tirl.attacks.base import BUDGET_TOL
 from tirl.checkpoint import load_torch, read_json, verify_manifest
 from tirl.cli import main
 from tirl.envs import make_env
-from tirl.evaluate import EvalSettings, evaluate
+from tirl.evaluation import EvalSettings, evaluate
 from tirl.normalizer import Normalizer
 from tirl.run import RunDir, TrainConfig
 from tirl.train import start

@@ -12,7 +12,7 @@ from tirl.attacks import BudgetViolation, Victim, check_budget, make_attack
 from tirl.attacks.pgd import PGDConfig
 from tirl.attacks.worst_of import WorstOf
 from tirl.envs import make_env
-from tirl.evaluate import ArmResult, attack_options, episode_seeds, run_arm
+from tirl.evaluation import ArmResult, attack_options, episode_seeds, run_arm
 from tirl.normalizer import Normalizer
 from tirl.run import load_agent
 

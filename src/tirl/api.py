@@ -6,7 +6,7 @@
     res = tirl.evaluate(agent, attacks=["min-q", "worst-of"], eps=0.075, episodes=10)
     print(res.table())                             # the table `tirl evaluate` prints; res.to_json(), res.to_pandas()
 
-Evaluation is tirl.evaluate's (paired episodes, batched attacks, the paper's aggregation); this module
+Evaluation is tirl.evaluation's (paired episodes, batched attacks, the paper's aggregation); this module
 only decides where it writes. `tirl evaluate` writes each run's arms under output_dir(run): the run
 itself, or a per-user cache for an exported or read-only agent (tirl.run.output_dir), so evaluating
 never changes a shipped agent. `evaluate` here writes no result files unless given `out`.
@@ -28,7 +28,7 @@ from tirl.agent.sac import SAC
 from tirl.attacks import PAPER_ATTACKS, attack_class
 from tirl.attacks.base import THREATS
 from tirl.errors import UsageError
-from tirl.evaluate import (EvalSettings, Log, MethodSummary, RunEvaluation, Subject, aggregate, attacked_arm,
+from tirl.evaluation import (EvalSettings, Log, MethodSummary, RunEvaluation, Subject, aggregate, attacked_arm,
                            group_key, load_run, save_arm, summary_json, validate)
 from tirl.envs import make_env
 from tirl.normalizer import Normalizer
@@ -79,7 +79,7 @@ class Agent:
             env.close()
 
     def loaded(self) -> tuple[SAC, Normalizer, TrainConfig, Transform]:
-        """The parts tirl.evaluate plays with."""
+        """The parts tirl.evaluation plays with."""
         return self.sac, self.normalizer, self.config, self.transform
 
 
@@ -158,7 +158,7 @@ def evaluate_agents(agents: list[Agent], arms: list[tuple[str, str]], settings: 
 
 
 def check(settings: EvalSettings, arms: list[tuple[str, str]]) -> None:
-    """tirl.evaluate's checks of the settings, for each (attack, threat) pair played."""
+    """tirl.evaluation's checks of the settings, for each (attack, threat) pair played."""
     for name, threat in arms or [(None, "gray")]:
         validate(dataclasses.replace(settings, attacks=(name,) if name else (), threats=(threat,)))
 
@@ -203,7 +203,7 @@ def writing_to(run: Path, out: Path | None, cache: bool) -> Iterator[Path]:
 
 def evaluate_agent(agent: Agent, where: Path, arms: list[tuple[str, str]], settings: EvalSettings,
                    log: Log | None) -> RunEvaluation:
-    """tirl.evaluate's clean arm and attacked arms of one agent, written under where."""
+    """tirl.evaluation's clean arm and attacked arms of one agent, written under where."""
     eps = settings.eps if settings.eps is not None else preset(agent.env_id).attack_eps
     with Subject.open(where, agent.loaded(), settings.episodes, settings.seed) as subject:
         natural = subject.natural(settings.max_steps)

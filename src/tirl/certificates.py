@@ -48,7 +48,7 @@ def certify_run(run: Path, eps: float | None, episodes: int, seed: int, max_step
     import torch
 
     from tirl.certify import certifiable, certified, certified_radius
-    from tirl.evaluate import episode_seeds, load_run
+    from tirl.evaluation import episode_seeds, load_run
     from tirl.presets import preset
 
     agent, normalizer, config, transform = load_run(run, None)

@@ -8,9 +8,9 @@ from typing import Sequence
 import numpy as np
 
 from tirl.checkpoint import atomic_write
-from tirl.table import LABELS, ORDER, Summary, row_rank
+from tirl.table import Summary, column_label, column_rank, row_rank
 
-BAR_COLUMNS = tuple(c for c in ORDER if c not in ("average", "attack-average", "worst"))
+AGGREGATES = ("average", "attack-average", "worst", "worst-paired", "worst-of-all")  # not bars: summaries of them
 
 
 def pyplot():
@@ -18,6 +18,13 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def files_only() -> None:
+    """Draw to files whatever display the shell has: the CLI's backend (a notebook keeps its own)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
 
 
 def save_figure(fig, path: Path) -> Path:
@@ -39,13 +46,13 @@ def attack_bars(summaries: Sequence[Summary], path: Path) -> None:
     fig, axes = plt.subplots(len(envs), len(threats), figsize=(6 * len(threats), 3.2 * len(envs)), squeeze=False)
     for (env_id, threat), members in panels.items():
         ax = axes[envs.index(env_id)][threats.index(threat)]
-        columns = [c for c in BAR_COLUMNS if any(c in m.scores for m in members)]
+        columns = sorted({c for m in members for c in m.scores} - set(AGGREGATES), key=column_rank)
         width = 0.8 / len(members)
         for i, member in enumerate(members):
             scores = [member.scores.get(c, (np.nan, 0.0)) for c in columns]
             x = np.arange(len(columns)) + (i - (len(members) - 1) / 2) * width
             ax.bar(x, [m for m, _ in scores], width, yerr=[s for _, s in scores], label=member.method, capsize=2)
-        ax.set_xticks(np.arange(len(columns)), [LABELS[c] for c in columns], fontsize=8)
+        ax.set_xticks(np.arange(len(columns)), [column_label(c) for c in columns], fontsize=8)
         ax.set_title(f"{env_id}, {threat}-box, eps = {members[0].eps:g}", fontsize=9)
         ax.set_ylabel("return")
         ax.legend(fontsize=7)

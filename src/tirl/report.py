@@ -27,7 +27,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from tirl.attacks import PAPER_ATTACKS, attack_class
+from tirl.attacks import LEARNED_ATTACKS as LEARNED, PAPER_ATTACKS, attack_class
 from tirl.errors import UsageError
 from tirl.experiments.store import Store, canonical
 from tirl.paper import COLUMNS as PAPER_COLUMNS, PAPER, protocol
@@ -35,13 +35,11 @@ from tirl.plots import pyplot, save_figure
 from tirl.presets import preset
 from tirl.run import TrainConfig, method_name
 from tirl.stats import improvement_probability, iqm_cis, mean_cis, separated
-from tirl.table import (LABELS, ORDER, bold_cells, column_label, digits_for, format_score, markdown_table,
-                        row_rank, seed_score)
+from tirl.table import (FULL_BUDGET, LABELS, ORDER, bold_cells, column_label, column_rank, digits_for, format_score,
+                        markdown_table, row_rank, seed_score)
 
 NATURAL = "natural"
 WORST, WORST_PAIRED, WORST_OF, WORST_OF_ALL = "worst", "worst-paired", "worst-of", "worst-of-all"
-LEARNED = ("robust-sarsa", "pa-ad")  # their `budget` option scales their training
-FULL_BUDGET = 1.0
 BOOKKEEPING = ("seed", "eval_every", "eval_episodes", "checkpoint_every")  # do not define a method
 SWEPT = {"bdr": "bin_width", "vq": "codebook_size"}  # the paper's ablation hyperparameters
 TRAIN_COST = "train_h"
@@ -348,12 +346,6 @@ def sac_references(results: Results, runs: Iterable[str]) -> dict[str, str]:
     return {m: alike[key] for m, hs in rows.items() if (key := tuple(flats[hs[0]].get(k) for k in keys)) in alike}
 
 
-def column_rank(column: str) -> tuple[int, str, float]:
-    """Paper order, a learned attack's reduced-budget column after its full one."""
-    base, _, budget = column.partition("@")
-    return (ORDER.index(base) if base in ORDER else len(ORDER), base, -float(budget or FULL_BUDGET))
-
-
 def columns_of(rows: Rows) -> list[str]:
     present = {c for cells in rows.values() for c in cells}
     return sorted(present, key=column_rank)
@@ -363,7 +355,6 @@ def seeds_label(label: str, n: int) -> str:
     """A row label with its number of seeds: "SAC (3 seeds)", "SAC-TIRL-BDR (bin_width=0.1, 3 seeds)"."""
     seeds = f"{n} seed{'s' if n > 1 else ''}"
     return f"{label[:-1]}, {seeds})" if label.endswith(")") else f"{label} ({seeds})"
-
 
 
 class Intervals:

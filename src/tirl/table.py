@@ -31,12 +31,13 @@ LABELS = {
     "worst-of-all": "Worst of all",
 }
 ORDER = tuple(LABELS)
+FULL_BUDGET = 1.0  # a learned attack (RS, PA-AD) at its default training budget
 PAPER_ROWS = ("SAC", "SAC-TIRL-BDR", "SAC-TIRL-VQ", "SAC-TIRL-AED", "SAC-TIRL-VAED")
 BOLD_WITHIN = 0.05
 
 
 class Summary(Protocol):
-    """What `summary_tables` reads from an aggregated result (tirl.evaluate.MethodSummary)."""
+    """What `summary_tables` reads from an aggregated result (tirl.evaluation.MethodSummary)."""
 
     method: str
     env_id: str
@@ -96,8 +97,7 @@ def markdown_table(rows: Mapping[str, Mapping[str, Score]], columns: Sequence[st
     """A markdown table of method -> column -> (mean, std), bolding scores near each column's best (or the
     (method, column) cells given as bold)."""
     if columns is None:
-        present = {c for cells in rows.values() for c in cells}
-        columns = [c for c in ORDER if c in present] + sorted(present - set(ORDER))
+        columns = sorted({c for cells in rows.values() for c in cells}, key=column_rank)
     digits = digits_for(rows) if digits is None else digits
     if bold is None:
         bold = bold_cells(rows, columns) if highlight else set()
@@ -108,6 +108,12 @@ def markdown_table(rows: Mapping[str, Mapping[str, Score]], columns: Sequence[st
         text = [f"**{t}**" if (method, c) in bold else t for t, c in zip(text, columns)]
         lines.append(f"| {method} | " + " | ".join(text) + " |")
     return "\n".join(lines)
+
+
+def column_rank(column: str) -> tuple[int, str, float]:
+    """Paper order; a learned attack's reduced-budget column ("robust-sarsa@0.25") after its full one."""
+    base, _, budget = column.partition("@")
+    return (ORDER.index(base) if base in ORDER else len(ORDER), base, -float(budget or FULL_BUDGET))
 
 
 def row_rank(method: str) -> int:
@@ -122,11 +128,11 @@ def summary_tables(summaries: Iterable[Summary], columns: Sequence[str] | None =
     tables: dict[tuple[str, str, float], dict[str, Mapping[str, Score]]] = {}
     for s in sorted(summaries, key=lambda s: row_rank(s.method)):
         tables.setdefault((s.env_id, s.threat, s.eps), {})[s.method] = s.scores
-    if columns is None:
-        columns = [c for c in ORDER if c != "attack-average"]
     parts = []
     for (env_id, threat, eps), rows in tables.items():
-        present = [c for c in columns if any(c in cells for cells in rows.values())]
+        found = {c for cells in rows.values() for c in cells}
+        present = ([c for c in columns if c in found] if columns is not None else
+                   sorted(found - {"attack-average"}, key=column_rank))
         setting = f"{threat}-box, eps = {eps:g}" if threat in ("gray", "white") else "clean"
         parts.append(f"### {env_id}, {setting}\n\n{markdown_table(rows, present)}")
     return "\n\n".join(parts)

@@ -22,7 +22,7 @@ from tirl.checkpoint import atomic_write
 from tirl.errors import UsageError
 
 if TYPE_CHECKING:  # the CLI imports torch-free; evaluation loads when the command runs
-    from tirl.evaluate import EvalSettings, MethodSummary, RunEvaluation
+    from tirl.evaluation import EvalSettings, MethodSummary, RunEvaluation
 
 ENVS = ("InvertedPendulum-v5", "Hopper-v5")
 METHODS = ("sac", "bdr", "vq")  # shipped runs; SAC-TIRL-AED is the sac run with its AE denoiser
@@ -55,7 +55,7 @@ def progress(line: str) -> None:
 
 def evaluate_all(runs: list[Path], settings: EvalSettings) -> list[RunEvaluation]:
     """Per run, the paper's attacks under settings' threat models and BEYOND white-box, as one evaluation."""
-    from tirl.evaluate import evaluate
+    from tirl.evaluation import evaluate
 
     paper = evaluate(runs, settings, progress)
     beyond = evaluate(runs, dataclasses.replace(settings, attacks=BEYOND, threats=("white",)), progress)
@@ -65,7 +65,7 @@ def evaluate_all(runs: list[Path], settings: EvalSettings) -> list[RunEvaluation
 def table_columns(summaries: list[MethodSummary]) -> list[str]:
     """Every column the summaries hold in the paper's order, a learned attack at a reduced budget
     ("robust-sarsa@0.25") in its attack's place."""
-    from tirl.evaluate import column_attack
+    from tirl.evaluation import column_attack
     from tirl.table import ORDER
 
     present = {c for s in summaries for c in s.scores} - {"attack-average"}
@@ -77,8 +77,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     import torch
 
     from tirl.attacks import PAPER_ATTACKS
-    from tirl.evaluate import EvalSettings, aggregate
-    from tirl.plots import attack_bars
+    from tirl.evaluation import EvalSettings, aggregate
+    from tirl.plots import attack_bars, files_only
     from tirl.table import summary_tables
 
     envs = [e.strip() for e in args.envs.split(",") if e.strip()]
@@ -97,6 +97,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     tables = summary_tables(summaries, table_columns(summaries))
     heading = f"# tirl demo: shipped agents, {args.episodes} paired episodes per arm\n\n"
     atomic_write(args.out / "report.md", lambda f: f.write((heading + tables + "\n").encode()))
+    files_only()
     attack_bars(summaries, args.out / "report.png")
     print(tables)
     print(f"\nreport: {args.out / 'report.md'}, {args.out / 'report.png'}", file=sys.stderr)

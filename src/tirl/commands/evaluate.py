@@ -13,7 +13,7 @@ import os
 import sys
 from pathlib import Path
 
-from tirl.attacks import PAPER_ATTACKS
+from tirl.attacks import ATTACKS, PAPER_ATTACKS
 from tirl.attacks.base import THREATS
 from tirl.errors import UsageError
 from tirl.transforms import SPEC_SYNTAX
@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="evaluate runs under state attacks (gray/white-box), paired episodes")
     p.add_argument("runs", nargs="+", type=Path, metavar="RUN", help="run directories (seeds of one or more methods)")
     p.add_argument("--attacks", default=",".join(PAPER_ATTACKS),
-                   help=f"comma-separated, from {', '.join(PAPER_ATTACKS)} (natural is always included)")
+                   help=f"comma-separated, from {', '.join(ATTACKS)} (default: the paper's five; natural is "
+                        "always included; the adaptive searches and worst-of are white-box only)")
     p.add_argument("--eps", type=float, help="l_inf budget in std units (default: the environment preset)")
     p.add_argument("--threat", default="gray", help="gray, white or both (default: gray)")
     p.add_argument("--episodes", type=int, default=50)
@@ -83,7 +84,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     import torch
 
     from tirl.api import evaluate_agents, load, output_dirs
-    from tirl.evaluate import EvalSettings, validate
+    from tirl.evaluation import EvalSettings, validate
     from tirl.run import output_dir
 
     torch.set_num_threads(args.threads)

@@ -32,9 +32,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     results = load_results(open_existing(args.db), args.env, args.seed)
     text = render(results, args.format, args.paper, args.summary)
     if args.out is not None:
-        import matplotlib
+        from tirl.plots import files_only
 
-        matplotlib.use("Agg")  # files only, whatever display the shell has
+        files_only()
         for path in write_report(results, text, args.format, args.out):
             print(f"wrote {path}", file=sys.stderr)
     print(text, end="")

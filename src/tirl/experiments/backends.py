@@ -34,7 +34,7 @@ class Backend(Protocol):
     def close(self) -> None: ...
 
 
-PRELOAD = ["torch", "torch._dynamo", "torch.utils.tensorboard", "mujoco", "tirl.train", "tirl.evaluate",
+PRELOAD = ["torch", "torch._dynamo", "torch.utils.tensorboard", "mujoco", "tirl.train", "tirl.evaluation",
            "tirl.experiments.jobs"]  # imported once by the fork server, not by every worker
 
 

@@ -164,7 +164,7 @@ def certify(job: CertifyJob) -> dict[str, Any]:
 
 def evaluate(job: EvalJob, store: Store) -> dict[str, Any]:
     """Evaluate the cells of job not yet in the database, storing each as soon as it is done."""
-    from tirl.evaluate import EvalSettings, Subject, attacked_arm, load_run, save_arm, validate
+    from tirl.evaluation import EvalSettings, Subject, attacked_arm, load_run, save_arm, validate
 
     stored = store.evaluation_keys(job.run)
     todo = [(t, e) for t, e in job.cells if (job.attack, e, t, job.episodes, job.options) not in stored]
