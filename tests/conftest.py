@@ -21,6 +21,7 @@ from filelock import FileLock
 
 from tirl.attacks import AttackContext, Victim
 from tirl.checkpoint import read_json
+from tirl.envs import make_env
 from tirl.run import RunDir, TrainConfig, agent_state, build_agent, load_agent
 from tirl.train import resume, start
 
@@ -70,6 +71,22 @@ def trained_pendulum(tmp_path_factory) -> Callable[[str], Path]:
         return path
 
     return get
+
+
+def own_states(run: Path, n: int = 120):
+    """A trained run's agent and n standardized states from its own deterministic episodes (seed 12345 on)."""
+    agent, normalizer, config = load_agent(run)
+    agent.requires_grad_(False)
+    env, out, player = make_env(config.env_id), [], Victim(agent.actor, agent.critic, agent.transform)
+    obs, _ = env.reset(seed=12345)
+    while len(out) < n:
+        s = torch.as_tensor(normalizer(obs[None]))
+        out.append(s[0])
+        obs, _, terminated, truncated, _ = env.step(player.act(s)[0].numpy())
+        if terminated or truncated:
+            obs, _ = env.reset()
+    env.close()
+    return agent, torch.stack(out)
 
 
 def checkpoint_return(run: Path) -> float:

@@ -15,13 +15,11 @@ from tirl.agent.sac import SAC
 from tirl.attacks import ADAPTIVE_ATTACKS, ATTACKS, PAPER_ATTACKS, Victim, attack_class, make_attack
 from tirl.certify import certified
 from tirl.cli import main
-from tirl.envs import make_env
 from tirl.errors import UsageError
 from tirl.evaluation import EvalSettings, evaluate
-from tirl.run import load_agent
 from tirl.transforms import BDR, VQ, Identity
 
-from conftest import copy_run
+from conftest import copy_run, own_states
 
 OBS, ACT = 4, 1  # InvertedPendulum's dimensions
 
@@ -145,19 +143,8 @@ def test_random_search_is_seeded() -> None:
 def trajectories(trained_pendulum):
     """defense -> (white-box victim, 120 clean states from its own deterministic episode)."""
     def collect(defense: str) -> tuple[Victim, torch.Tensor]:
-        agent, normalizer, config = load_agent(trained_pendulum(defense))
-        agent.requires_grad_(False)
-        victim = Victim(agent.actor, agent.critic, agent.transform, "white")
-        env, out = make_env(config.env_id), []
-        obs, _ = env.reset(seed=12345)
-        while len(out) < 120:
-            s = torch.as_tensor(normalizer(obs[None]))
-            out.append(s[0])
-            obs, _, terminated, truncated, _ = env.step(victim.act(s)[0].numpy())
-            if terminated or truncated:
-                obs, _ = env.reset()
-        env.close()
-        return victim, torch.stack(out)
+        agent, s = own_states(trained_pendulum(defense))
+        return Victim(agent.actor, agent.critic, agent.transform, "white"), s
 
     return {defense: collect(defense) for defense in ("bdr", "vq")}
 

@@ -7,12 +7,12 @@ import torch
 from torch.distributions import Normal, kl_divergence
 
 from tirl.agent.sac import SAC
-from tirl.envs import make_env
-from tirl.run import load_agent
 from tirl.attacks import Attack, BudgetViolation, Victim, make_attack
 from tirl.attacks.pgd import ActionDiff, clean_policy
 from tirl.errors import UsageError
 from tirl.transforms import BDR, VQ, Identity
+
+from conftest import own_states
 
 OBS, ACT = 11, 3  # Hopper's dimensions
 GRADIENT = ("action-diff", "min-q")
@@ -113,22 +113,6 @@ def test_gray_box_is_the_attack_on_the_bare_policy(name: str, transform: str) ->
     assert torch.equal(gray, make_attack(name, 0.3, seed=0)(victim(None, "gray"), s))
     white = make_attack(name, 0.3, seed=0)(victim(QUANTIZERS[transform](), "white"), s)
     assert not torch.allclose(gray, white)
-
-
-def own_states(run, n: int = 120) -> tuple[SAC, torch.Tensor]:
-    """A trained run's agent and n standardized states from its own deterministic episodes."""
-    agent, normalizer, config = load_agent(run)
-    agent.requires_grad_(False)
-    env, out, player = make_env(config.env_id), [], Victim(agent.actor, agent.critic, agent.transform)
-    obs, _ = env.reset(seed=12345)
-    while len(out) < n:
-        s = torch.as_tensor(normalizer(obs[None]))
-        out.append(s[0])
-        obs, _, terminated, truncated, _ = env.step(player.act(s)[0].numpy())
-        if terminated or truncated:
-            obs, _ = env.reset()
-    env.close()
-    return agent, torch.stack(out)
 
 
 @pytest.mark.parametrize("defense", ["bdr", "vq"])

@@ -374,7 +374,7 @@ def test_denoisers_test_time_ts_and_sa_in_a_grid_are_rows_of_their_own(tmp_path,
     rows = [line.split(" | ")[0] for line in capsys.readouterr().out.split("## Computational cost")[0].splitlines()
             if line.startswith("| SAC")]
     assert rows == ["| SAC (1 seed)", "| SAC [test T: bdr:0.1:floor] (1 seed)", f"| SAC-TIRL-AED[{FIT}] (1 seed)",
-                    f"| SAC-TIRL-VAED[epochs=1] (1 seed)", f"| SAC-TIRL-VAED[{FIT}] (1 seed)", "| SAC-SA (1 seed)",
+                    "| SAC-TIRL-VAED[epochs=1] (1 seed)", f"| SAC-TIRL-VAED[{FIT}] (1 seed)", "| SAC-SA (1 seed)",
                     "| SAC-SA [test T: bdr:0.1:floor] (1 seed)"]
 
 
