@@ -22,7 +22,7 @@ import torch
 from tirl import checkpoint
 from tirl import evaluation
 from tirl.agent.sac import SAC
-from tirl.attacks import ADAPTIVE_ATTACKS, ATTACKS, AttackContext, Victim, make_attack
+from tirl.attacks import ATTACKS, AttackContext, Victim, attack_class, make_attack
 from tirl.attacks.base import BUDGET_TOL
 from tirl.checkpoint import load_torch, read_json, verify_manifest
 from tirl.cli import main
@@ -174,8 +174,7 @@ def budget_states() -> tuple[torch.Tensor, Normalizer]:
     return s.float(), normalizer
 
 
-BUDGET_CASES = [(name, threat) for name in sorted(ATTACKS) for threat in ("gray", "white")
-                if threat == "white" or name not in ADAPTIVE_ATTACKS]  # adaptive attacks ignore the threat model
+BUDGET_CASES = [(name, threat) for name in sorted(ATTACKS) for threat in attack_class(name).threats]
 
 
 @pytest.mark.usefixtures("one_thread")
