@@ -1,8 +1,9 @@
 """Shared fixtures: small trained InvertedPendulum-v5 agents, trained once per test session.
 
 Set TIRL_TEST_CACHE=DIR to keep them between sessions while developing (CI trains them afresh).
-Under pytest-xdist (`make test` runs two workers) the workers share one directory of them, and a file
-lock per agent makes the first worker that needs it train it while the other waits.
+Under pytest-xdist (`make test` runs two workers) the workers share one directory of them: worker i
+trains PREWARM[i::n] first, side by side, and a file lock per agent makes any other worker that needs
+one wait for it. The longest test files run first (LONGEST_FIRST), so the workers finish together.
 """
 
 from __future__ import annotations
@@ -30,6 +31,10 @@ PENDULUM = "InvertedPendulum-v5"
 # episodes (+1 per step balanced, capped at 1000 steps), i.e. it balances nearly every episode to the cap;
 # an untrained network drops the pole within a few steps (return < 50; tests/test_shipped_agents.py).
 LEARNED = 950.0
+PREWARM = ("vq", "none", "bdr")  # the shared agents, the slowest to train first
+# test files by their time in `make test` (--durations on the standard machine), the longest first
+LONGEST_FIRST = ("test_adaptive.py", "test_reliability.py", "test_grid.py", "test_install.py", "test_attacks.py",
+                 "test_train.py", "test_worst_of.py", "test_seeds.py", "test_atla.py")
 
 
 def pendulum_config(defense: str, seed: int = 0) -> TrainConfig:
@@ -42,6 +47,24 @@ def pytest_configure(config: pytest.Config) -> None:
     """Each xdist worker gets one torch thread, so two workers on two cores do not oversubscribe them."""
     if os.environ.get("PYTEST_XDIST_WORKER"):
         torch.set_num_threads(1)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The LONGEST_FIRST files' tests first, in that order, the rest as collected (xdist deals them in order)."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def prewarm(request: pytest.FixtureRequest) -> None:
+    """Under xdist, where any collected test needs a shared agent, worker i trains PREWARM[i::n] before its
+    first test, so the workers train the agents at once instead of one waiting on the other's lock."""
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if count < 2 or not any("trained_pendulum" in item.fixturenames for item in request.session.items):
+        return
+    trained = request.getfixturevalue("trained_pendulum")
+    for defense in PREWARM[int(os.environ["PYTEST_XDIST_WORKER"].removeprefix("gw"))::count]:
+        trained(defense)
 
 
 @pytest.fixture(scope="session")

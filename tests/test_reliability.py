@@ -186,9 +186,10 @@ def test_every_attack_keeps_the_budget_on_random_real_and_extreme_states(name: s
     attack = make_attack(name, 0.3)
     attack.prepare(victim, AttackContext("InvertedPendulum-v5", normalizer, cache_dir=None, budget=0.01))
     attack.reset(len(s))
+    raw, perturb = [], attack.perturb
+    attack.perturb = lambda v, x: raw.append(perturb(v, x)) or raw[-1]  # the attack itself, before the check
     attack(victim, s)  # the base class raises BudgetViolation outside the ball
-    raw = attack.perturb(victim, s)  # the attack itself, before the base class's check
-    assert float((raw - s).abs().max()) <= 0.3 + BUDGET_TOL
+    assert len(raw) == 1 and float((raw[0] - s).abs().max()) <= 0.3 + BUDGET_TOL
 
 
 def foreign_dims_run(path: Path) -> Path:
