@@ -175,6 +175,10 @@ def budget_states() -> tuple[torch.Tensor, Normalizer]:
 
 
 BUDGET_CASES = [(name, threat) for name in sorted(ATTACKS) for threat in attack_class(name).threats]
+# shorter PGD runs, searches and look-ahead rollouts: the eps check does not depend on them (the defaults take
+# ~30 s here, their components are checked at their defaults)
+SHORT_WORST_OF = {"pgd_steps": 10, "search_iterations": 2, "flip_beam": 1}
+BUDGET_OPTIONS = {"worst-of": SHORT_WORST_OF, "worst-of-lookahead": {**SHORT_WORST_OF, "horizon": 2}}
 
 
 @pytest.mark.usefixtures("one_thread")
@@ -183,7 +187,7 @@ def test_every_attack_keeps_the_budget_on_random_real_and_extreme_states(name: s
     s, normalizer = budget_states()
     victim = budget_victim(name, threat)
     assert torch.equal(make_attack(name, 0.0)(victim, s), s)  # eps = 0: exactly the clean state
-    attack = make_attack(name, 0.3)
+    attack = make_attack(name, 0.3, **BUDGET_OPTIONS.get(name, {}))
     attack.prepare(victim, AttackContext("InvertedPendulum-v5", normalizer, cache_dir=None, budget=0.01))
     attack.reset(len(s))
     raw, perturb = [], attack.perturb

@@ -302,6 +302,19 @@ def test_worst_of_is_its_own_column_and_the_summary_quotes_it(tmp_path):
     assert summary["SAC"][6:8] == ["612 ± 8", "worst-of"]
 
 
+@pytest.mark.parametrize("critics, lookahead", [(0.2, 0.3), (0.3, 0.2)])
+def test_the_summary_quotes_the_lower_of_the_two_worst_of_judges(tmp_path, critics: float, lookahead: float):
+    store = Store(fixed_database(tmp_path))
+    for defense in ("none", "bdr", "vq"):
+        add_cells(store, defense, "worst-of", "white", 0.075, critics)
+        add_cells(store, defense, "worst-of-lookahead", "white", 0.075, lookahead)
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    beyond = text.split("Beyond the paper")[1].split("\n\n")[1].splitlines()
+    assert beyond[0].startswith("| Method | Worst-of (look-ahead) |")  # the look-ahead's column, beside the searches
+    summary = {row[0]: row for row in table_lines(text, "Hopper-v5, eps = 0.075, 2 episodes")[1:]}
+    assert summary["SAC"][6:8] == ["612 ± 8", "worst-of or worst-of-lookahead"]  # 0.2 x natural, either judge
+
+
 def test_gray_box_cells_of_white_box_only_attacks_are_left_out_and_named(tmp_path):
     store = Store(fixed_database(tmp_path))
     add_cells(store, "vq", "codeword", "gray", 0.075, 0.1)  # as old grids stored them

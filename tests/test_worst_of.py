@@ -14,6 +14,7 @@ from tirl.attacks.lookahead import Dynamics, Lookahead
 from tirl.attacks.pgd import PGDConfig
 from tirl.attacks.worst_of import GAMMA, HORIZON, WorstOf
 from tirl.envs import make_env
+from tirl.errors import UsageError
 from tirl.evaluation import ArmResult, attack_options, episode_seeds, run_arm
 from tirl.normalizer import Normalizer
 from tirl.run import load_agent
@@ -208,6 +209,23 @@ def test_worst_of_keeps_the_critics_where_it_cannot_look_ahead() -> None:
     for attack, env_id in ((WorstOf(EPS), "InvertedPendulum-v5"), (WorstOf(EPS, horizon=HORIZON), "Reacher-v5")):
         attack.prepare(victim, context(env_id, normalizer))
         assert attack.lookahead is None
+
+
+def test_worst_of_lookahead_is_worst_of_at_the_critics_horizon_and_refused_where_it_cannot_look_ahead() -> None:
+    """The look-ahead's column plays what worst-of with horizon HORIZON plays; without a copy of the
+    environment (Reacher) or with horizon 0 it is refused, never quietly the critics' worst-of."""
+    victim, normalizer = shipped("vq")
+    s = states(victim, normalizer, n=4)
+    played = []
+    for attack in (make_attack("worst-of-lookahead", EPS, seed=0, pgd_steps=5, search_iterations=2),
+                   WorstOf(EPS, seed=0, pgd_steps=5, search_iterations=2, horizon=HORIZON)):
+        attack.prepare(victim, context("InvertedPendulum-v5", normalizer))
+        played.append(attack(victim, s))
+    assert torch.equal(*played) and not torch.equal(played[0], s)
+    with pytest.raises(UsageError, match="Reacher-v5 has none: use worst-of"):
+        make_attack("worst-of-lookahead", EPS).prepare(victim, context("Reacher-v5", normalizer))
+    with pytest.raises(UsageError, match="horizon >= 1"):
+        make_attack("worst-of-lookahead", EPS, horizon=0)
 
 
 @pytest.mark.slow

@@ -40,6 +40,7 @@ from tirl.table import (FULL_BUDGET, LABELS, ORDER, bold_cells, column_label, co
 
 NATURAL = "natural"
 WORST, WORST_PAIRED, WORST_OF, WORST_OF_ALL = "worst", "worst-paired", "worst-of", "worst-of-all"
+PER_STATE_WORST = (WORST_OF, "worst-of-lookahead")  # the per-state worst-of attacks, by either judge
 BOOKKEEPING = ("seed", "eval_every", "eval_episodes", "checkpoint_every")  # do not define a method
 SWEPT = {"bdr": "bin_width", "vq": "codebook_size"}  # the paper's ablation hyperparameters
 TRAIN_COST = "train_h"
@@ -536,9 +537,10 @@ def summaries(results: Results, cells: dict[Setting, dict[str, dict[str, Cell]]]
                 mine[f"average-{threat}"] = row["average"]
                 if threat == "white":
                     full = cells[setting][run]
-                    worst_of = WORST_OF in attacks[run]
-                    mine["worst-of-all-white"] = full[WORST_OF].mean if worst_of else paired_worst(full, attacks[run])
-                    source = "worst-of" if worst_of else f"paired, {len(attacks[run])} attacks"
+                    worst_of = [c for c in PER_STATE_WORST if c in attacks[run]]
+                    mine["worst-of-all-white"] = (min(full[c].mean for c in worst_of) if worst_of
+                                                  else paired_worst(full, attacks[run]))
+                    source = " or ".join(worst_of) if worst_of else f"paired, {len(attacks[run])} attacks"
                     worst_from.setdefault(results.runs[run]["method"], set()).add(source)
         rows = by_method(results, per_run)
         runs = row_runs(results, per_run)
@@ -585,7 +587,7 @@ SUMMARY_COLUMNS = ["seeds", "steps", NATURAL, "average-gray", "average-white", "
                    "worst-of-all-from", "clears-sac"]
 SUMMARY_TITLE = "Summary (at each environment's paper eps, the paper's PGD settings; mean ± std over seeds)"
 SUMMARY_NOTE = ("Average: Natural and the paper's five attacks, as the paper. Worst of all: white-box, the per-state "
-                "worst-of attack where it was run, else per episode the lowest return over every attack run "
+                "worst-of attack where it was run (the lower of its two judges where both ran), else per episode the lowest return over every attack run "
                 "(adaptive ones included), averaged. CI above SAC's: whether the 95% CI of the gray-box Average "
                 "and of Worst of all lies wholly above the SAC row trained alike.")
 

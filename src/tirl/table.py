@@ -24,6 +24,7 @@ LABELS = {
     "random-search": "Random search",
     "min-q-strong": "Min Q (strong)",
     "worst-of": "Worst-of",  # the per-state worst of all attacks (white-box)
+    "worst-of-lookahead": "Worst-of (look-ahead)",  # the same, judged by a look-ahead through the dynamics
     "average": "Average",
     "attack-average": "Attack avg",
     "worst": "Worst",

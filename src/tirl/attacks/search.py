@@ -60,7 +60,8 @@ class SearchAttack(Attack):
         chosen, rows = s.clone(), allowed.any(1)
         if rows.any():
             pool, kept = torch.cat([s[rows, None], x[rows]], 1), F.pad(allowed[rows], (1, 0), value=True)
-            scores = torch.where(kept, self.score(victim, s[rows], pool), torch.inf)
+            scores = self.score(victim, s[rows], pool)
+            scores = torch.where(kept & ~scores.isnan(), scores, torch.inf)  # a NaN judge never picks
             chosen[rows] = pool[torch.arange(pool.shape[0]), scores.argmin(1)]
         return chosen
 

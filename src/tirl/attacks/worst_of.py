@@ -9,7 +9,8 @@ in a copy of the environment, then the critics. A briefly trained critic can ran
 shipped 2e4-step Hopper VQ agent the lowest min Q raised the return above the clean one); the look-ahead
 checks it on the real dynamics, but saturates where the agent recovers within the horizon (on the shipped
 pendulum VQ agent it played 26 of 1000 where the critics play 3), so neither judge is the stronger
-everywhere and the default, horizon 0, is Min Q's objective min_i Q_i(s, tanh(mu(T(s~)))).
+everywhere: the default, horizon 0, is Min Q's objective min_i Q_i(s, tanh(mu(T(s~)))), and `worst-of-lookahead`
+(WorstOfLookahead) is the look-ahead's own column, so the per-episode Worst of all takes the better of the two.
 Playing the lowest, the attack is never better for the agent than no attack or than any of its components
 on the same state, as the judge sees it. Judging through T makes it white-box by nature.
 """
@@ -122,3 +123,21 @@ class WorstOf(SearchAttack):
         _, states = self.candidates(victim, s)
         proposals = states[:, 1:]  # pick() adds s itself
         return self.pick(victim, s, proposals, torch.ones(proposals.shape[:2], dtype=torch.bool))
+
+
+class WorstOfLookahead(WorstOf):
+    """Worst-of judged by the HORIZON-step look-ahead (an attacker that also knows the dynamics), as a column of
+    its own; refused where no copy of the environment can be set from its observation."""
+
+    name = "worst-of-lookahead"
+
+    def __init__(self, eps: float, seed: int | None = None, horizon: int = HORIZON, **options):
+        if horizon < 1:
+            raise UsageError(f"worst-of-lookahead needs horizon >= 1, got {horizon}; horizon 0 is worst-of")
+        super().__init__(eps, seed=seed, horizon=horizon, **options)
+
+    def prepare(self, victim: Victim, context: AttackContext) -> None:
+        super().prepare(victim, context)
+        if self.lookahead is None:
+            raise UsageError(f"worst-of-lookahead needs an environment whose observation holds its simulator "
+                             f"state (InvertedPendulum, Hopper, HalfCheetah); {context.env_id} has none: use worst-of")
