@@ -4,7 +4,7 @@
 # (in each run's attackers/) that `tirl demo` reuses; `tirl export` copies only what evaluation needs.
 # Steps below the paper's budgets: the machine time this project had (see README, Results).
 set -euo pipefail
-R=runs/readme
+R=runs/readme  # the 1e5-step Hopper runs of this build lived in ~/tirl-runs/readme (their provenance.json says so)
 
 # InvertedPendulum-v5: SAC ran --steps 50000, was stopped at 30k and resumed to 2e5; BDR stopped at 30k, VQ at 10k
 tirl train --env InvertedPendulum-v5 --defense none --steps 50000 --threads 1 --out $R/ip-none
@@ -14,10 +14,13 @@ tirl train --env InvertedPendulum-v5 --defense vq --codebook-size 10000 --steps 
 tirl denoiser train $R/ip-none --kind ae
 tirl denoiser train $R/ip-none --kind vae
 
-# Hopper-v5: 2e4 of the paper's 1e6 steps; VQ at K = 1e5 (a 5e5 codebook alone is 22 MB, over the 30 MB shipping limit)
-tirl train --env Hopper-v5 --defense none --steps 20000 --threads 1 --eval-every 5000 --checkpoint-every 5000 --out $R/hopper-none
-tirl train --env Hopper-v5 --defense bdr --steps 20000 --threads 1 --eval-every 10000 --checkpoint-every 5000 --out $R/hopper-bdr
-tirl train --env Hopper-v5 --defense vq --codebook-size 100000 --steps 20000 --threads 1 --eval-every 10000 --checkpoint-every 5000 --out $R/hopper-vq
+# Hopper-v5: 1e5 of the paper's 1e6 steps; created through the 5,000 warm-up steps, then trained as one batched
+# ensemble (tirl.seeds: each member is the run it would be alone), stopped between sessions and resumed (a resume
+# continues bit-identically); VQ at K = 1e5 (a 5e5 codebook alone is 22 MB, over the 30 MB shipping limit)
+tirl train --env Hopper-v5 --defense none --steps 5000 --threads 1 --out $R/hopper-none
+tirl train --env Hopper-v5 --defense bdr --steps 5000 --threads 1 --out $R/hopper-bdr
+tirl train --env Hopper-v5 --defense vq --codebook-size 100000 --steps 5000 --threads 1 --out $R/hopper-vq
+tirl train --resume $R/hopper-none $R/hopper-bdr $R/hopper-vq --steps 100000 --threads 1
 tirl denoiser train $R/hopper-none --kind ae
 
 # The paper's five attacks at the preset eps: these train the attackers the demo ships

@@ -7,9 +7,11 @@ import shutil
 from pathlib import Path
 
 import pytest
+from conftest import untrained_run
 
 from tirl.checkpoint import load_torch, read_json
 from tirl.cli import main
+from tirl.commands.demo import evaluate_jobs
 from tirl.evaluation import EvalSettings, evaluate
 from tirl.export import export_run, train_command
 from tirl.run import RunDir, TrainConfig
@@ -62,9 +64,23 @@ def test_export_refuses_a_non_empty_destination_and_a_non_run(trained_pendulum, 
     assert "not a tirl run directory" in capsys.readouterr().err
 
 
+def test_demo_jobs_give_the_same_evaluations_in_two_processes_as_in_one(tmp_path: Path) -> None:
+    """`tirl demo` spreads its jobs over processes; every arm's returns match the in-process ones, in job order."""
+    runs = [untrained_run(tmp_path / name, defense, seed) for name, defense, seed in
+            (("a", "bdr", 0), ("b", "none", 1), ("c", "vq", 2))]
+    jobs = [(runs[:2], dataclasses.replace(QUICK, threats=("white",))), (runs[2:], QUICK)]
+
+    def arms(results: list) -> list:
+        return [(ev.run, [(a.attack, a.threat, a.returns) for a in (ev.natural, *ev.arms)]) for job in results
+                for ev in job]
+
+    assert arms(evaluate_jobs(jobs, 2)) == arms(evaluate_jobs(jobs, 1))
+
+
 @pytest.mark.parametrize("args, message", [
     (["--envs", "Ant-v5"], "no shipped agents for Ant-v5"),
     (["--agents", "nowhere", "--envs", "Hopper-v5"], "no shipped agent at nowhere"),
+    (["--workers", "0"], "--workers must be >= 1, got 0"),
 ])
 def test_demo_bad_input_exits_2_with_one_line(tmp_path: Path, capsys, args: list[str], message: str) -> None:
     assert main(["demo", "--out", str(tmp_path / "demo"), *args]) == 2
