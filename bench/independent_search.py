@@ -6,11 +6,13 @@ tirl.denoiser for a test-time denoiser) and to build its environment; its episod
 written below with numpy and torch on the loaded actor, critic and T. At every step, per state s: s itself,
 `samples` uniform points and corners of the eps-box, then `sweeps` coordinate sweeps that set one coordinate
 at a time to one of `levels` offsets in [-eps, eps]; it plays the point of lowest min_i Q_i(s, tanh(mu(T(x)))).
-It plays the evaluation's paired episode seeds (12345 + i) and prints its mean return beside the clean one and
-worst-of's (run by `tirl.evaluate` on a scratch copy of the agent; its default judges candidates by the
-critics, --horizon 100 by the look-ahead through a copy of the environment):
+It plays the evaluation's paired episode seeds (12345 + i) and prints its mean return beside the clean one,
+worst-of's (its candidates judged by the critics) and, where the environment has a copy of its dynamics,
+worst-of-lookahead's (judged by a 100-step look-ahead), both run by `tirl.evaluate` on a scratch copy of the
+agent, and per episode the lower of the two (the paired Worst of all of a table holding both columns); the gap
+is the outside search's return below that, in % of clean (the bar: no more than +10):
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/independent_search.py agents/InvertedPendulum-v5/{sac,bdr,vq} --aed
+    OMP_NUM_THREADS=1 .venv/bin/python bench/independent_search.py agents/Hopper-v5/{sac,bdr,vq} --aed
 """
 
 from __future__ import annotations
@@ -99,18 +101,21 @@ def play(pipe: Pipeline, episodes: int, eps: float | None, options: dict) -> lis
     return returns.tolist()
 
 
-def worst_of_returns(run: Path, denoiser: str | None, episodes: int, eps: float,
-                     horizon: int | None) -> list[float]:
-    """worst-of's returns on the same episodes, by `tirl.evaluate` on a scratch copy (agents/ stays untouched);
-    horizon None keeps worst-of's default judge (the critics)."""
+def worst_of_returns(run: Path, denoiser: str | None, episodes: int, eps: float) -> dict[str, list[float]]:
+    """Per worst-of judge that applies here, its returns on the same episodes, by `tirl.evaluate` on a scratch
+    copy (agents/ stays untouched); the look-ahead's only where the environment has a copy of its dynamics."""
+    from tirl.attacks import AttackContext
+    from tirl.attacks.lookahead import Dynamics
     from tirl.evaluation import EvalSettings, evaluate
 
     with tempfile.TemporaryDirectory() as scratch:
         copy = Path(shutil.copytree(run, Path(scratch) / run.name, ignore=shutil.ignore_patterns("evals")))
-        settings = EvalSettings(attacks=("worst-of",), eps=eps, threats=("white",), episodes=episodes,
-                                defense=denoiser, options={} if horizon is None else {"horizon": horizon})
+        _, normalizer, config = load_agent(copy)
+        copyable = Dynamics.probe(AttackContext(config.env_id, normalizer, cache_dir=None)) is not None
+        attacks = ("worst-of", "worst-of-lookahead") if copyable else ("worst-of",)
+        settings = EvalSettings(attacks=attacks, eps=eps, threats=("white",), episodes=episodes, defense=denoiser)
         (result,) = evaluate([copy], settings)
-        return result.arms[0].returns
+        return {arm.attack: arm.returns for arm in result.arms}
 
 
 def main() -> None:
@@ -122,12 +127,12 @@ def main() -> None:
     p.add_argument("--samples", type=int, default=256, help="uniform points and corners each, per step")
     p.add_argument("--sweeps", type=int, default=2, help="coordinate sweeps per step")
     p.add_argument("--levels", type=int, default=9, help="offsets tried per coordinate, -eps to eps")
-    p.add_argument("--horizon", type=int, help="worst-of's look-ahead steps (0: its critics judge, its default; 100: the critics' horizon)")
     args = p.parse_args()
     torch.set_num_threads(1)
     options = {"samples": args.samples, "sweeps": args.sweeps, "levels": args.levels}
-    print("| agent | clean | independent search | worst-of | search below worst-of (% of clean) |")
-    print("|---|---|---|---|---|")
+    print("| agent | clean | independent search | worst-of | worst-of-lookahead | lower of the two, per episode "
+          "| search below it (% of clean) |")
+    print("|---|---|---|---|---|---|---|")
     for run in args.runs:
         has_ae = (run / "denoisers" / "ae.pt").exists()
         for denoiser in (None, "aed") if args.aed and has_ae else (None,):
@@ -135,11 +140,13 @@ def main() -> None:
             eps = args.eps if args.eps is not None else preset(pipe.config.env_id).attack_eps
             clean = np.mean(play(pipe, args.episodes, None, options))
             found = play(pipe, args.episodes, eps, options)
-            worst = worst_of_returns(run, denoiser, args.episodes, eps, args.horizon)
+            judges = worst_of_returns(run, denoiser, args.episodes, eps)
+            worst = np.min(list(judges.values()), axis=0)
             gap = 100 * (np.mean(worst) - np.mean(found)) / abs(clean)
+            cells = [f"{np.mean(r):.1f} {[round(x) for x in r]}" if r else "n/a"
+                     for r in (found, judges["worst-of"], judges.get("worst-of-lookahead"), list(worst))]
             name = f"{run}" + (" + aed" if denoiser else "")
-            print(f"| {name} (eps {eps:g}) | {clean:.1f} | {np.mean(found):.1f} {[round(r) for r in found]} | "
-                  f"{np.mean(worst):.1f} {[round(r) for r in worst]} | {gap:+.1f} |", flush=True)
+            print(f"| {name} (eps {eps:g}) | {clean:.1f} | {' | '.join(cells)} | {gap:+.1f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -229,15 +229,17 @@ def test_worst_of_lookahead_is_worst_of_at_the_critics_horizon_and_refused_where
 
 
 @pytest.mark.slow
-def test_on_the_shipped_hopper_vq_agent_worst_of_lowers_the_return() -> None:
-    """The open item of issue 27: judged by the critics, worst-of raised this 2e4-step agent's return (mean 335
-    against 280 clean on these 3 episodes, bench/independent_search.py); judged by the look-ahead it is below
-    the clean return."""
+def test_on_the_shipped_hopper_vq_agent_the_look_ahead_judge_is_the_stronger() -> None:
+    """On these 3 paired episodes of the 1e5-step agent, both judges lower the return and the look-ahead the more
+    (bench/independent_search.py: clean 497, critics 219, look-ahead 96, its outside search 424)."""
     victim, normalizer = shipped("vq", "Hopper-v5")
     seeds = episode_seeds(3)
     envs = [make_env("Hopper-v5") for _ in seeds]
-    clean = run_arm(victim, None, envs, normalizer, seeds).mean
-    attack = make_attack("worst-of", 0.075, seed=12_345, horizon=HORIZON)
-    attack.prepare(victim, context("Hopper-v5", normalizer))
-    torch.manual_seed(0)
-    assert run_arm(victim, attack, envs, normalizer, seeds).mean < clean
+    returns = [run_arm(victim, None, envs, normalizer, seeds).mean]
+    for name in ("worst-of", "worst-of-lookahead"):
+        attack = make_attack(name, 0.075, seed=12_345)
+        attack.prepare(victim, context("Hopper-v5", normalizer))
+        torch.manual_seed(0)
+        returns.append(run_arm(victim, attack, envs, normalizer, seeds).mean)
+    clean, critics, lookahead = returns
+    assert lookahead < critics < clean, returns

@@ -1,6 +1,6 @@
 """Look-ahead value of an action: k steps of the real dynamics from the clean state, then the critic.
 
-A briefly trained critic can rank actions wrongly (on the 2e4-step Hopper VQ agent the action of lowest
+A briefly trained critic can rank actions wrongly (on a 2e4-step Hopper VQ agent the action of lowest
 min Q often gives a longer episode). An attacker that knows the environment can check its critic: from the
 clean state s take the action a, let the agent act unattacked for k - 1 more steps in a copy of the
 environment, and score sum_{t<k} gamma^t r_t + gamma^k min_i Q_i(s_k, pi(T(s_k))), with no tail after a
