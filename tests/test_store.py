@@ -150,9 +150,17 @@ def database_before_smoothing(tmp_path) -> Path:
 
 
 def committed_database_copy(tmp_path) -> Path:
-    """A copy of the committed results database (never the file itself)."""
+    """A copy of the committed results database (never the file itself) as it was before the smoothed
+    certificate's columns: its real rows, the columns a store has since added dropped again."""
     path = tmp_path / "tirl.db"
     shutil.copyfile(ROOT / "results" / "tirl.db", path)
+    db = sqlite3.connect(path)
+    present = set(certificate_columns(path))
+    for column in ADDED_COLUMNS["certificates"]:
+        if column.split()[0] in present:
+            db.execute(f"ALTER TABLE certificates DROP COLUMN {column.split()[0]}")
+    db.commit()
+    db.close()
     return path
 
 
