@@ -5,12 +5,12 @@ Min Q with gradients that skip T (where T is not the identity), random search an
 (BDR) or codeword (VQ). Every candidate passes the eps check. Where the environment's observation holds its
 simulator state (tirl.attacks.lookahead: Hopper, HalfCheetah, InvertedPendulum), `horizon` > 0 (HORIZON
 is the critics' own) judges each by its look-ahead value: its action, the agent acting unattacked after it
-in a copy of the environment, then the critics. A briefly trained critic can rank actions wrongly (on the
-shipped 1e5-step Hopper SAC + AED agent the critics barely tell candidates apart and their pick raised the
-return above the clean one, where an outside search's lowered it); the look-ahead
-checks it on the real dynamics, but saturates where the agent recovers within the horizon (on the shipped
-pendulum VQ agent it played 26 of 1000 where the critics play 3), so neither judge is the stronger
-everywhere: the default, horizon 0, is Min Q's objective min_i Q_i(s, tanh(mu(T(s~)))), and `worst-of-lookahead`
+in a copy of the environment, then the critics. A critic can rank states wrongly (on the shipped 1e5-step
+Hopper SAC + AED agent the critics' pick raised the return above the clean one, where an outside search
+judged by the same critics lowered it); the look-ahead checks it on the real dynamics, but saturates where
+the agent recovers within the horizon (on the shipped pendulum VQ agent it played 26 of 1000 where the
+critics play 3; on the Hopper SAC agent it raised the return). Neither judge is the stronger everywhere: the
+default, horizon 0, is Min Q's objective min_i Q_i(s, tanh(mu(T(s~)))), and `worst-of-lookahead`
 (WorstOfLookahead) is the look-ahead's own column, so the per-episode Worst of all takes the better of the two.
 Playing the lowest, the attack is never better for the agent than no attack or than any of its components
 on the same state, as the judge sees it. Judging through T makes it white-box by nature.

@@ -30,7 +30,8 @@ if TYPE_CHECKING:  # the CLI imports torch-free; evaluation loads when the comma
 ENVS = ("InvertedPendulum-v5", "Hopper-v5")
 METHODS = ("sac", "bdr", "vq")  # shipped runs; SAC-TIRL-AED is the sac run with its AE denoiser
 ATTACKER_BUDGET = {"InvertedPendulum-v5": 1.0, "Hopper-v5": 0.25}  # what the shipped attackers were trained with
-RUN_SECONDS = {"InvertedPendulum-v5": 50, "Hopper-v5": 80}  # one run's evaluation here: the longest jobs go first
+# seconds one run's evaluation took in `tirl demo` on the standard machine: the longest jobs start first
+RUN_SECONDS = {"InvertedPendulum-v5": 50, "Hopper-v5": 80}
 BEYOND = ("worst-of",)  # beyond the paper, white-box only: a column of the white-box tables
 
 
