@@ -10,7 +10,8 @@ It plays the evaluation's paired episode seeds (12345 + i) and prints its mean r
 worst-of's (its candidates judged by the critics) and, where the environment has a copy of its dynamics,
 worst-of-lookahead's (judged by a 100-step look-ahead), both run by `tirl.evaluate` on a scratch copy of the
 agent, and per episode the lower of the two (the paired Worst of all of a table holding both columns); the gap
-is the outside search's return below that, in % of clean (the bar: no more than +10):
+is the outside search's return below that, in % of clean (the bar: no more than +10), with its 95% CI from a paired
+bootstrap over the episodes (scipy.stats.bootstrap), since a few Hopper episodes differ by hundreds:
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/independent_search.py agents/Hopper-v5/{sac,bdr,vq} --aed
 """
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.stats import bootstrap
 
 from tirl.envs import make_env
 from tirl.presets import preset
@@ -118,6 +120,17 @@ def worst_of_returns(run: Path, denoiser: str | None, episodes: int, eps: float)
         return {arm.attack: arm.returns for arm in result.arms}
 
 
+def gap_ci(worst: list[float], found: list[float], clean: float) -> str:
+    """The 95% CI of the gap (mean of worst minus mean of found, in % of clean), resampling episodes in pairs."""
+    if len(worst) < 2:
+        return "n/a"
+    scale = 100 / abs(clean)
+    ci = bootstrap((np.asarray(worst), np.asarray(found)), lambda w, f, axis: scale * (w.mean(axis) - f.mean(axis)),
+                   paired=True, vectorized=True, confidence_level=0.95, n_resamples=2000, method="percentile",
+                   random_state=0).confidence_interval
+    return f"[{ci.low:+.1f}, {ci.high:+.1f}]"
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("runs", nargs="+", type=Path, help="shipped agents (agents/<env>/<method>) or run directories")
@@ -131,8 +144,8 @@ def main() -> None:
     torch.set_num_threads(1)
     options = {"samples": args.samples, "sweeps": args.sweeps, "levels": args.levels}
     print("| agent | clean | independent search | worst-of | worst-of-lookahead | lower of the two, per episode "
-          "| search below it (% of clean) |")
-    print("|---|---|---|---|---|---|---|")
+          "| search below it (% of clean) | its 95% CI |")
+    print("|---|---|---|---|---|---|---|---|")
     for run in args.runs:
         has_ae = (run / "denoisers" / "ae.pt").exists()
         for denoiser in (None, "aed") if args.aed and has_ae else (None,):
@@ -146,7 +159,8 @@ def main() -> None:
             cells = [f"{np.mean(r):.1f} {[round(x) for x in r]}" if r else "n/a"
                      for r in (found, judges["worst-of"], judges.get("worst-of-lookahead"), list(worst))]
             name = f"{run}" + (" + aed" if denoiser else "")
-            print(f"| {name} (eps {eps:g}) | {clean:.1f} | {' | '.join(cells)} | {gap:+.1f} |", flush=True)
+            print(f"| {name} (eps {eps:g}) | {clean:.1f} | {' | '.join(cells)} | {gap:+.1f} | {gap_ci(list(worst), found, clean)} |",
+                  flush=True)
 
 
 if __name__ == "__main__":

@@ -74,6 +74,7 @@ def test_tiny_grid_local_complete_and_rerun_is_a_no_op(local, capsys):
     assert overlapped(runs)  # the two workers trained at once, writing to one database
     rows = store.evaluations()
     assert len(rows) == CELLS and all(len(r["returns"]) == 2 for r in rows)
+    assert {(r["attack"], r["revision"]) for r in rows} == {("natural", 0), ("random", 0), ("action-diff", 1)}
     before = [(r["id"], r["updated"]) for r in rows]
     capsys.readouterr()
     assert grid_run(local.parent, "local") == 0
@@ -97,6 +98,30 @@ def test_a_superset_grid_into_the_same_database_skips_the_shared_jobs_and_keeps_
     after = {r["id"]: r for r in Store(db).evaluations()}
     assert {i: after[i] for i in before} == before and Store(db).runs() == runs
     assert sorted(r["attack"] for i, r in after.items() if i not in before) == ["min-q"] * 4
+
+
+def test_cells_a_fix_supersedes_are_recomputed_where_the_run_is_at_hand_and_the_old_rows_kept(local, tmp_path, capsys):
+    db = tmp_path / "old.db"
+    with sqlite3.connect(local) as source, sqlite3.connect(db) as copy:
+        source.backup(copy)
+        copy.execute("UPDATE evaluations SET revision = NULL WHERE attack = 'action-diff'")  # as before its fix
+    before = {(r["run"], r["attack"]): r for r in Store(db).evaluations()}
+    bdr = {r["hash"] for r in Store(db).runs() if r["defense"] == "bdr"}
+    capsys.readouterr()
+    assert main(["grid", "run", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
+    out, log = capsys.readouterr()
+    assert log.count("1 superseded cell, to be recomputed") == 2 and "2 run, 14 already done" in out  # BDR's Action Diff
+    after = {(r["run"], r["attack"]): r for r in Store(db).evaluations()}
+    for key, row in after.items():
+        if key[1] == "action-diff" and key[0] in bdr:  # recomputed at the current revision, on the same episodes
+            assert row["revision"] == 1 and row["updated"] > before[key]["updated"]
+            assert row["returns"] == before[key]["returns"]  # this fix does not move these tiny agents' returns
+        else:
+            assert row == before[key]  # SAC has no T: its gray-box Action Diff was never wrong
+    kept = Store(db).superseded_evaluations()
+    assert sorted(r["run"] for r in kept) == sorted(bdr) and all(r["revision"] is None for r in kept)
+    assert main(["grid", "run", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
+    assert "16 already done" in capsys.readouterr().out and len(Store(db).superseded_evaluations()) == 2
 
 
 def test_tiny_grid_ray_matches_local(local, tmp_path):

@@ -7,8 +7,10 @@ hand-computed values; plots are written; JSON and CSV carry every table.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -17,10 +19,13 @@ import numpy as np
 import pytest
 from rliable import metrics
 
+from tirl import report
+from tirl.revisions import revision
 from tirl.cli import main
 from tirl.experiments.grid import config_digest, digest
 from tirl.experiments.store import Store, canonical
 from tirl.report import curve_label, load_results, render, training_curves
+from tirl.presets import PRESETS
 from tirl.run import TrainConfig
 from tirl.stats import improvement_probability, iqm_cis, mean_cis
 
@@ -39,11 +44,12 @@ def drops(seed: int, method: int) -> dict[str, float]:
 
 
 def store_cell(store: Store, run: str, attack: str, threat: str, eps: float, returns: list[float],
-               options: str = OPTIONS, wall_s: float = 1.0) -> None:
+               options: str = OPTIONS, wall_s: float = 1.0, at: int | None = None) -> None:
+    """One evaluation cell, at the attack's current revision unless `at` says another."""
     store.upsert_evaluation({"run": run, "attack": attack, "eps": eps, "threat": threat, "episodes": len(returns),
                              "options": options, "returns": returns, "lengths": [1000] * len(returns),
                              "mean": sum(returns) / len(returns), "action_diff": 0.1, "unchanged": 0.5,
-                             "wall_s": wall_s, "prepare_s": 0.0})
+                             "wall_s": wall_s, "prepare_s": 0.0, "revision": revision(attack) if at is None else at})
 
 
 def fixed_database(tmp: Path) -> Path:
@@ -207,7 +213,8 @@ def test_paper_table_is_quoted_under_ours_for_the_same_setting(tmp_path):
             ("min-q", "gray", 0.3, 100.0, stronger)):
         store.upsert_evaluation({"run": h, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
                                  "options": options, "returns": [mean, mean], "lengths": [1000, 1000], "mean": mean,
-                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0})
+                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1.0, "prepare_s": 0.0,
+                                 "revision": revision(attack)})
     text = render(load_results(store), "md", paper=True)
     ours, theirs = text.split("gray-box, eps = 0.3, 2 episodes\n")[1].split("The paper, Table 2 (gray-box)")[:2]
     assert "| SAC (1 seed) | 1000 | 400 | 700 | 400 | 400 |" in ours  # no std, no CI, nothing bold over one seed
@@ -229,7 +236,8 @@ def test_cost_table_leaves_out_evaluations_with_stronger_attack_settings(tmp_pat
     for attack, threat, eps in (("natural", "none", 0.0), ("min-q", "gray", 0.075)):
         store.upsert_evaluation({"run": run, "attack": attack, "eps": eps, "threat": threat, "episodes": 2,
                                  "options": stronger, "returns": [0.0, 0.0], "lengths": [10, 10], "mean": 0.0,
-                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1e6, "prepare_s": 0.0})
+                                 "action_diff": 0.1, "unchanged": 0.5, "wall_s": 1e6, "prepare_s": 0.0,
+                                 "revision": revision(attack)})
     text = render(load_results(store), "md")
     assert "eps = 0.075, 2 episodes; PGD: 50 steps" in text  # its return table is there
     assert text.split("## Computational cost")[1] == before  # its cost is not averaged into Min Q's
@@ -315,6 +323,21 @@ def test_the_summary_quotes_the_lower_of_the_two_worst_of_judges(tmp_path, criti
     assert summary["SAC"][6:8] == ["612 ± 8", "worst-of or worst-of-lookahead"]  # 0.2 x natural, either judge
 
 
+def test_a_setting_where_only_attacks_beyond_the_papers_ran_gets_a_table_of_its_own(tmp_path):
+    store = Store(fixed_database(tmp_path))
+    for defense, fraction in (("none", 0.1), ("vq", 0.3)):
+        add_cells(store, defense, "worst-of", "white", 0.3, fraction)
+        add_cells(store, defense, "worst-of-lookahead", "white", 0.3, fraction + 0.05)
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    assert "### Hopper-v5, white-box, eps = 0.3, 2 episodes\n\nNone of the paper's attacks ran" in text
+    header, *rows = table_lines(text, "Hopper-v5, white-box, eps = 0.3, 2 episodes")
+    assert header == ["Method", "Natural", "Worst-of", "Worst-of (look-ahead)", "Worst of all"]
+    cells = {row[0]: dict(zip(header, row)) for row in rows}
+    assert list(cells) == ["SAC (5 seeds)", "SAC-TIRL-VQ (4 seeds)"]  # BDR: no cell in this setting
+    assert cells["SAC (5 seeds)"]["Worst of all"] == cells["SAC (5 seeds)"]["Worst-of"] == "306 ± 4"  # 0.1 x 3060
+    assert "Hopper-v5, white-box, eps = 0.3" not in text.split("## Results")[0]  # no paper protocol: no summary line
+
+
 def test_gray_box_cells_of_white_box_only_attacks_are_left_out_and_named(tmp_path):
     store = Store(fixed_database(tmp_path))
     add_cells(store, "vq", "codeword", "gray", 0.075, 0.1)  # as old grids stored them
@@ -356,6 +379,52 @@ def test_summary_gives_one_line_per_method_with_its_verdict_against_sac(tmp_path
     assert full.startswith(text)  # the full report opens with the same summary
     white = dict(zip(*table_lines(full, "Hopper-v5, white-box, eps = 0.075, 2 episodes")[:2]))
     assert lines["SAC"]["Worst of all (white-box)"] == white["Worst (paired)"]  # no adaptive attack: the paired worst
+
+
+def test_the_verdict_names_the_defenses_whose_ci_clears_sac_at_the_papers_budget(tmp_path, monkeypatch):
+    db = fixed_database(tmp_path)
+    before = render(load_results(Store(db)), "md", summary=True)
+    assert "- **Hopper-v5**: no defense at the paper's 1e6 steps with a SAC row beside it yet" in before
+    hopper = report.preset("Hopper-v5")
+    monkeypatch.setattr(report, "preset", lambda env: dataclasses.replace(hopper, train_steps=1000)
+                        if env == "Hopper-v5" else PRESETS[env])  # the fixture's 1e3 steps as the paper's budget
+    text = render(load_results(Store(db)), "md")
+    line = next(x for x in text.splitlines() if x.startswith("- **Hopper-v5** at the paper's 1e3 steps: "))
+    summary = {row[0]: row[-1] for row in table_lines(text, "Hopper-v5, eps = 0.075, 2 episodes")[1:]}
+    header, *cis = table_lines(text, "Hopper-v5, gray-box, eps = 0.075, 2 episodes", 1)
+    average_ci = {re.sub(r" \(\d+ seeds\)|, \d+ seeds", "", row[0]): row[header.index("Average")] for row in cis}
+    average, worst = line.split("; by Worst of all, ")
+    above = [m for m, verdict in summary.items() if verdict == "average: yes, worst: yes"]
+    assert above == ["SAC-TIRL-BDR (bin_width=0.1)", "SAC-TIRL-VQ"]  # the fixture's two
+    assert average.startswith("- **Hopper-v5** at the paper's 1e3 steps: by the paper's protocol, above SAC: ")
+    for method in above:  # each quoted with the CI of the report's CI table, against SAC's
+        assert f"{method} " in average and f"{average_ci[method]} against SAC " in average
+        assert f"{average_ci['SAC']}" in average and f"{method} " in worst
+    assert "bin_width=0.3" not in line  # above SAC on neither measure: left out where others are above
+
+
+def test_cells_from_before_a_fix_to_their_attack_are_marked_with_what_is_built_on_them(tmp_path):
+    store = Store(fixed_database(tmp_path))
+    for run in (r for r in store.runs() if r["env"] == "Hopper-v5"):  # re-store Action Diff as before its fix
+        cell = next(e for e in store.evaluations() if (e["run"], e["attack"], e["threat"], e["eps"])
+                    == (run["hash"], "action-diff", "gray", 0.075))
+        store_cell(store, run["hash"], "action-diff", "gray", 0.075, cell["returns"], at=0)
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    header, *rows = table_lines(text, "Hopper-v5, gray-box, eps = 0.075, 2 episodes")
+    cells = {row[0]: dict(zip(header, row)) for row in rows}
+    sac, bdr = cells["SAC (5 seeds)"], cells["SAC-TIRL-BDR (bin_width=0.1, 5 seeds)"]
+    assert not any(c.endswith("‡") for c in sac.values())  # no T: the fix does not change SAC's cells
+    assert bdr["Action Diff"].endswith("‡") and bdr["Average"].rstrip("*").endswith("‡")
+    assert not bdr["Min Q"].endswith("‡") and not bdr["Natural"].rstrip("*").endswith("‡")
+    assert "‡: computed before a fix to its attack" in text.split("### Hopper-v5, gray-box, eps = 0.075")[1]
+    white = table_lines(text, "Hopper-v5, white-box, eps = 0.075, 2 episodes")
+    assert not any("‡" in c for row in white for c in row)  # the fix is to the gray-box reference only
+    summary = {row[0]: row for row in table_lines(text, "Hopper-v5, eps = 0.075, 2 episodes")[1:]}
+    assert summary["SAC-TIRL-BDR (bin_width=0.1)"][4].endswith("‡") and not summary["SAC"][4].endswith("‡")
+    assert not summary["SAC-TIRL-BDR (bin_width=0.1)"][6].endswith("‡")  # Worst of all is white-box
+    (tmp_path / "fresh").mkdir()
+    fresh = render(load_results(Store(fixed_database(tmp_path / "fresh")), ["Hopper-v5"]), "md")
+    assert "‡" not in fresh  # every cell at its attack's current revision
 
 
 def test_json_and_csv_carry_every_table(tmp_path, capsys):

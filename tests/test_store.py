@@ -27,7 +27,7 @@ RUN = {"hash": "r1", "env": "InvertedPendulum-v5", "defense": "none", "params": 
 def cell(attack: str, eps: float, mean: float) -> dict:
     return {"run": "r1", "attack": attack, "eps": eps, "threat": "gray", "episodes": 2, "options": "{}",
             "returns": [mean, mean], "lengths": [5, 5], "mean": mean, "action_diff": 0.1, "unchanged": 0.5,
-            "wall_s": 1.0, "prepare_s": 0.0}
+            "wall_s": 1.0, "prepare_s": 0.0, "revision": 0}
 
 
 def test_upsert_is_idempotent_and_updates(tmp_path):
@@ -79,7 +79,7 @@ WRITER = textwrap.dedent("""
     for i in range(each):
         row = dict(run="r1", attack=name if i % 2 else "shared", eps=float(i), threat="gray", episodes=2,
                    options="{}", returns=[float(i)], lengths=[1], mean=float(i), action_diff=0.0,
-                   unchanged=1.0, wall_s=0.0, prepare_s=0.0)
+                   unchanged=1.0, wall_s=0.0, prepare_s=0.0, revision=0)
         store.upsert_evaluation(row)
     print(claimed, began, time.time())
 """)
@@ -181,6 +181,20 @@ def test_a_database_from_before_the_smoothed_certificate_opens_migrated_its_rows
     version = schema_version(path)
     Store(path)
     assert schema_version(path) == version  # a migrated database opens without another write to its schema
+
+
+def test_a_database_from_before_attack_revisions_reads_none_and_keeps_its_cells(tmp_path):
+    path = tmp_path / "old.db"
+    store = Store(path)
+    store.register_run(RUN)
+    store.upsert_evaluation(cell("robust-sarsa", 0.3, 10.0))
+    db = sqlite3.connect(path)
+    db.execute("ALTER TABLE evaluations DROP COLUMN revision")
+    db.commit()
+    db.close()
+    store = Store(path)  # migrated on open: the old cell reads revision None (before revisions were recorded)
+    store.upsert_evaluation({**cell("robust-sarsa", 0.5, 7.0), "revision": 1})
+    assert [(r["eps"], r["mean"], r["revision"]) for r in store.evaluations()] == [(0.3, 10.0, None), (0.5, 7.0, 1)]
 
 
 @pytest.mark.parametrize("sigma, alpha", [(None, None), (0.2, 0.05), (0.5, 0.01)])

@@ -55,6 +55,19 @@ blocks:
     envs: [InvertedPendulum-v5]
     defenses: {none: {atla_steps: 2048, atla_every: 5000, atla_ramp: 49750}}
     seeds: [4, 5, 6, 7, 8]
+  # Beyond the paper (issue 30, item 3): which of the project's pieces holds the most under the strongest attacks?
+  # A first screen at 1e4 steps, one seed, one ensemble: SAC, SA (kappa 1), coarse BDR bins (2 and 4 eps wide, so
+  # a perturbation crosses at most one boundary per coordinate) with and without SA, a 64-word VQ with SA; judged
+  # by the per-episode worst of worst-of and worst-of-lookahead over 20 episodes.
+  defense-search:
+    envs: [InvertedPendulum-v5]
+    defenses:
+      none: [{}, {sa_reg: 1.0}]
+      bdr: [{bin_width: 0.6}, {bin_width: 0.6, sa_reg: 1.0}, {bin_width: 1.2, sa_reg: 1.0}]
+      vq: {codebook_size: 64, sa_reg: 1.0}
+    seeds: [1]
+    train: {steps: 10000}
+    evaluate: {attacks: [worst-of, worst-of-lookahead], threats: [white], episodes: 20}
   # The adaptive searches and the exact BDR / VQ certificates on the runs above.
   adaptive:
     envs: [InvertedPendulum-v5, Reacher-v5, Hopper-v5]

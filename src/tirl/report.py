@@ -33,6 +33,7 @@ from tirl.experiments.store import Store, canonical
 from tirl.paper import COLUMNS as PAPER_COLUMNS, PAPER, protocol
 from tirl.plots import pyplot, save_figure
 from tirl.presets import preset
+from tirl.revisions import FIXES, superseding
 from tirl.run import TrainConfig, method_name
 from tirl.stats import improvement_probability, iqm_cis, mean_cis, separated
 from tirl.table import (FULL_BUDGET, LABELS, ORDER, bold_cells, column_label, column_rank, digits_for, format_score,
@@ -63,6 +64,8 @@ STATS_NOTE = ("IQM over seeds with its 95% CI, and the probability that a seed o
               "row (rliable's probability of improvement; SAC: the SAC row trained alike):")
 BEYOND_NOTE = ("Beyond the paper (white-box by nature: they score through the agent's own T). Worst: the paper's "
                "attacks, from above; Worst of all: per episode, the lowest return over every attack run, averaged:")
+SEARCH_NOTE = ("None of the paper's attacks ran in this setting: the attacks that did, and Worst of all: per episode, "
+               "the lowest return over them, averaged:")
 CERTIFIED_TITLE = "Certified steps (exact BDR/VQ certificates along clean evaluation episodes)"
 CERTIFIED_SMOOTHED_TITLE = ("Certified steps and returns (exact BDR/VQ certificates along clean evaluation episodes; "
                             "the certified return of the Gaussian-smoothed policy)")
@@ -122,10 +125,12 @@ def pgd_word(key: str, value: Any) -> str:
 
 @dataclass(frozen=True)
 class Cell:
-    """One evaluation of one run: its mean return and the per-episode returns (paired across a setting's arms)."""
+    """One evaluation of one run: its mean return, the per-episode returns (paired across a setting's arms), and
+    whether a fix to its attack made since it ran changes it (tirl.revisions)."""
 
     mean: float
     returns: tuple[float, ...]
+    superseded: bool = False
 
 
 @dataclass
@@ -253,7 +258,10 @@ def run_cells(results: Results) -> dict[Setting, dict[str, dict[str, Cell]]]:
         options = json.loads(e["options"])
         rest = canonical({k: v for k, v in options.items() if k != "budget"})
         key = (e["run"], column_key(e["attack"], options), e["threat"], e["eps"], e["episodes"], rest)
-        cells[key] = Cell(e["mean"], tuple(e["returns"]))
+        run = results.runs[e["run"]]
+        has_t = run["defense"] != "none" or run["test_defense"] is not None
+        cells[key] = Cell(e["mean"], tuple(e["returns"]),
+                          bool(superseding(e["attack"], e.get("revision"), e["threat"], has_t)))
     tables: dict[Setting, dict[str, dict[str, Cell]]] = {}
     for (run, column, threat, eps, episodes, options), cell in sorted(cells.items(), key=lambda kv: kv[0]):
         if column != NATURAL:
@@ -271,6 +279,36 @@ def paired_worst(row: dict[str, Cell], columns: Iterable[str]) -> float:
     """Per episode the lowest return over the columns' attacks (the same episode seeds), averaged over episodes."""
     returns = np.array([row[c].returns for c in columns], dtype=float)
     return float(returns.min(axis=0).mean())
+
+
+SUPERSEDED = "‡"
+DERIVED = ("average", WORST, WORST_PAIRED, WORST_OF_ALL)  # the columns built on a row's attack columns
+
+
+def superseded_note() -> str:
+    """The line under a table with superseded cells: what the mark means, and the fixes."""
+    fixes = "; ".join(f"{LABELS.get(a, a)}: {fix.what}" for a, fs in FIXES.items() for fix in fs)
+    return (f"{SUPERSEDED}: computed before a fix to its attack and not rerun since (tirl.revisions: "
+            f"{fixes}), and the Averages and Worsts built on such cells.")
+
+
+def superseded_columns(results: Results, per_run: dict[str, dict[str, Cell]]) -> dict[str, set[str]]:
+    """Method label -> its columns with a superseded cell in any of its runs, and the derived columns with them."""
+    out: dict[str, set[str]] = {}
+    for run, row in per_run.items():
+        stale = {c for c, cell in row.items() if cell.superseded}
+        if stale:
+            out.setdefault(results.runs[run]["method"], set()).update(stale | set(DERIVED))
+    return out
+
+
+def mark(cells: Cells, stale: dict[str, set[str]], label: dict[str, str] | None = None) -> Cells:
+    """The cells with the superseded mark on each (method, column) of stale (methods renamed by label)."""
+    for method, columns in stale.items():
+        row = cells.get((label or {}).get(method, method), {})
+        for column in columns & row.keys():
+            row[column] = {**row[column], "mark": SUPERSEDED}
+    return cells
 
 
 def paper_cells(results: Results, per_run: dict[str, dict[str, Cell]]) -> dict[str, dict[str, float]]:
@@ -325,6 +363,17 @@ def beyond_cells(results: Results, per_run: dict[str, dict[str, Cell]]) -> dict[
             out[run] = {**{c: row[c].mean for c in shown}, WORST: cells[WORST],
                         WORST_OF_ALL: paired_worst(row, attacks[run])}
     return out
+
+
+def search_cells(results: Results, per_run: dict[str, dict[str, Cell]]) -> dict[str, dict[str, float]]:
+    """Where no run of a setting met a paper attack: the runs with their natural return and attacks beyond the
+    paper's, those attacks' means and Worst of all (paired over the attacks every run of the row has)."""
+    if any(family(c) in PAPER_ATTACKS for row in per_run.values() for c in row):
+        return {}
+    runs = [run for run, row in per_run.items() if NATURAL in row and len(row) > 1]
+    attacks = every_attack(results, per_run, runs)
+    return {run: {**{c: cell.mean for c, cell in per_run[run].items()},
+                  WORST_OF_ALL: paired_worst(per_run[run], attacks[run])} for run in runs if attacks[run]}
 
 
 def row_runs(results: Results, runs: Iterable[str]) -> dict[str, list[str]]:
@@ -453,7 +502,9 @@ Block = Table | Heading
 
 
 def format_cell(cell: dict[str, Any], digits: int) -> str:
-    """mean ± std, [low, high], IQM [low, high], a probability, or text."""
+    """mean ± std, [low, high], IQM [low, high], a probability, or text; with its mark, if any."""
+    if "mark" in cell:
+        return format_cell({k: v for k, v in cell.items() if k != "mark"}, digits) + cell["mark"]
     if "text" in cell:
         return cell["text"]
     if "p" in cell:
@@ -479,6 +530,7 @@ class Report:
     cells: dict[Setting, dict[str, dict[str, Cell]]]
     complete: dict[Setting, dict[str, dict[str, float]]]
     beyond: dict[Setting, dict[str, dict[str, float]]]
+    searched: dict[Setting, dict[str, dict[str, float]]]
     summary: dict[str, "Summary"]
     intervals: Intervals
 
@@ -487,11 +539,12 @@ class Report:
         cells = run_cells(results)
         complete = {s: c for s, per_run in cells.items() if (c := paper_cells(results, per_run))}
         beyond = {s: b for s, per_run in cells.items() if (b := beyond_cells(results, per_run))}
+        searched = {s: c for s, per_run in cells.items() if (c := search_cells(results, per_run))}
         summary = summaries(results, cells, complete)
-        tables = [by_method(results, t) for t in (*complete.values(), *beyond.values())]
+        tables = [by_method(results, t) for t in (*complete.values(), *beyond.values(), *searched.values())]
         tables += [s.rows for s in summary.values()]
         samples = [tuple(v) for rows in tables for row in rows.values() for v in row.values()]
-        return cls(results, cells, complete, beyond, summary, Intervals(samples))
+        return cls(results, cells, complete, beyond, searched, summary, Intervals(samples))
 
 
 @dataclass
@@ -507,6 +560,7 @@ class Summary:
     worst_from: dict[str, str]
     references: dict[str, str]
     budgets: set[float]
+    superseded: dict[str, set[str]]
 
 
 def summary_setting(env: str, threat: str, complete: dict[Setting, Any]) -> Setting | None:
@@ -529,19 +583,23 @@ def summaries(results: Results, cells: dict[Setting, dict[str, dict[str, Cell]]]
             continue
         per_run: dict[str, dict[str, float]] = {}
         worst_from: dict[str, set[str]] = {}
+        stale: dict[str, set[str]] = {}
         for threat, setting in (("gray", gray), ("white", white)):
             attacks = every_attack(results, cells[setting], complete[setting]) if setting else {}
             for run, row in complete.get(setting, {}).items():
-                mine = per_run.setdefault(run, {})
+                mine, full, method = per_run.setdefault(run, {}), cells[setting][run], results.runs[run]["method"]
                 mine.setdefault(NATURAL, row[NATURAL])
                 mine[f"average-{threat}"] = row["average"]
+                if any(full[c].superseded for c in row if c in full):
+                    stale.setdefault(method, set()).add(f"average-{threat}")
                 if threat == "white":
-                    full = cells[setting][run]
                     worst_of = [c for c in PER_STATE_WORST if c in attacks[run]]
                     mine["worst-of-all-white"] = (min(full[c].mean for c in worst_of) if worst_of
                                                   else paired_worst(full, attacks[run]))
                     source = " or ".join(worst_of) if worst_of else f"paired, {len(attacks[run])} attacks"
-                    worst_from.setdefault(results.runs[run]["method"], set()).add(source)
+                    worst_from.setdefault(method, set()).add(source)
+                    if any(full[c].superseded for c in worst_of or attacks[run]):
+                        stale.setdefault(method, set()).add("worst-of-all-white")
         rows = by_method(results, per_run)
         runs = row_runs(results, per_run)
         budgets = {float(c.split("@")[1]) for s in (gray, white) if s for row in cells[s].values() for c in row
@@ -549,7 +607,7 @@ def summaries(results: Results, cells: dict[Setting, dict[str, dict[str, Cell]]]
         out[env] = Summary(env, (gray or white).eps, max(s.episodes for s in (gray, white) if s), rows,
                            {m: results.runs[hs[0]]["config"]["steps"] for m, hs in runs.items()},
                            {m: " / ".join(sorted(v)) for m, v in worst_from.items()},
-                           sac_references(results, per_run), budgets)
+                           sac_references(results, per_run), budgets, stale)
     return out
 
 
@@ -580,7 +638,7 @@ def summary_cells(summary: Summary, intervals: Intervals) -> Cells:
             text = verdicts["average"] if alike else ", ".join(f"{k}: {v}" for k, v in verdicts.items())
             row["clears-sac"] = {"text": text}
         out[method] = row
-    return out
+    return mark(out, summary.superseded)
 
 
 SUMMARY_COLUMNS = ["seeds", "steps", NATURAL, "average-gray", "average-white", "worst-of-all-white",
@@ -592,8 +650,69 @@ SUMMARY_NOTE = ("Average: Natural and the paper's five attacks, as the paper. Wo
                 "and of Worst of all lies wholly above the SAC row trained alike.")
 
 
+VERDICT_TITLE = "Verdict at the paper's training budget"
+VERDICT_NOTE = ("Per environment, each defense trained for the paper's steps against the SAC row trained alike: "
+                "above SAC where its 95% CI (in brackets) lies wholly above SAC's, on the paper's protocol (gray-box "
+                "Average) and on Worst of all (white-box); rows of one seed have no CI and cannot say.")
+MEASURES = (("the paper's protocol", "average-gray"), ("Worst of all", "worst-of-all-white"))
+
+
+def with_ci(summary: Summary, method: str, column: str, intervals: Intervals, digits: int) -> str:
+    """A row's label (less the paper's steps, which every verdict row has) and mean with its 95% CI."""
+    values = summary.rows[method][column]
+    budget = f"steps={preset(summary.env).train_steps}"
+    label = method.replace(f", {budget}", "").replace(f" ({budget})", "").replace(f"({budget}, ", "(")
+    low, high = intervals.of(values)
+    stale = SUPERSEDED if column in summary.superseded.get(method, ()) else ""
+    return f"{label} {float(np.mean(values)):.{digits}f}{stale} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def verdict_clause(summary: Summary, defenses: list[str], column: str, intervals: Intervals, digits: int) -> str:
+    """On one measure: every defense above its SAC row, each with its CI and SAC's, else none of how many, with
+    the best of them; and how many rows have one seed (no CI)."""
+    have = [m for m in defenses if column in summary.rows[m] and column in summary.rows[summary.references[m]]]
+    said = {m: clears(summary.rows[m][column], summary.rows[summary.references[m]][column], intervals) for m in have}
+    judged = [m for m in have if said[m] in ("yes", "no")]
+    single = len(have) - len(judged)
+    if not judged:
+        return f"{single} defense{'s' if single != 1 else ''} of one seed, no CI" if single else "not run"
+
+    def against(m: str) -> str:
+        return f"{with_ci(summary, m, column, intervals, digits)} against " \
+               f"{with_ci(summary, summary.references[m], column, intervals, digits)}"
+
+    above = [m for m in judged if said[m] == "yes"]
+    if above:
+        text = "above SAC: " + "; ".join(against(m) for m in above)
+    else:
+        best = max(judged, key=lambda m: float(np.mean(summary.rows[m][column])))
+        text = f"none of {len(judged)} above SAC (best: {against(best)})"
+    return text + (f"; {single} more of one seed" if single else "")
+
+
+def verdict_line(summary: Summary, intervals: Intervals) -> str:
+    """One environment's verdict: at the paper's training steps, which defenses beat SAC by each measure."""
+    budget, whose = preset(summary.env).train_steps, "the paper's" if preset(summary.env).in_paper else "its preset's"
+    steps = f"{budget:.0e}".replace("e+0", "e")
+    defenses = [m for m in summary.rows if summary.steps[m] == budget and summary.references.get(m) not in (None, m)]
+    if not defenses:
+        longest = f"{max(summary.steps.values()):.0e}".replace("e+0", "e")
+        return f"- **{summary.env}**: no defense at {whose} {steps} steps with a SAC row beside it yet " \
+               f"(the longest rows here: {longest} steps)."
+    digits = digits_for({m: {c: (float(np.mean(v)), 0.0) for c, v in row.items()} for m, row in summary.rows.items()})
+    clauses = [f"by {name}, {verdict_clause(summary, defenses, column, intervals, digits)}" for name, column in MEASURES]
+    return f"- **{summary.env}** at {whose} {steps} steps: " + "; ".join(clauses) + "."
+
+
+def verdict_blocks(report: Report) -> list[Block]:
+    """The verdict heading, its note and one line per environment (a Markdown list)."""
+    lines = [verdict_line(summary, report.intervals) for summary in report.summary.values()]
+    return [Heading(VERDICT_TITLE, 3), Heading(VERDICT_NOTE, 0), Heading("\n".join(lines), 0)] if lines else []
+
+
 def summary_blocks(report: Report) -> list[Block]:
-    blocks: list[Block] = [Heading(SUMMARY_TITLE, 2)]
+    verdict = verdict_blocks(report)
+    blocks: list[Block] = [Heading(SUMMARY_TITLE, 2), *verdict]
     if report.results.excluded:
         blocks.append(Heading(excluded_note(report.results), 0))
     for env, summary in report.summary.items():
@@ -605,7 +724,8 @@ def summary_blocks(report: Report) -> list[Block]:
         digits = digits_for({m: {c: (s["mean"], 0.0) for c, s in row.items() if "mean" in s} for m, row in cells.items()})
         blocks += [Heading(title, 3), Table("summary", title, "", cells, columns, digits)]
     if report.summary:
-        blocks.insert(1, Heading(SUMMARY_NOTE, 0))
+        stale = any(s.superseded for s in report.summary.values())
+        blocks[1 + len(verdict):1 + len(verdict)] = [Heading(SUMMARY_NOTE, 0)] + [Heading(superseded_note(), 0)] * stale
     return blocks
 
 
@@ -622,10 +742,11 @@ def setting_blocks(report: Report, setting: Setting, paper: bool) -> list[Block]
     label = {m: seeds_label(m, len(cells[NATURAL])) for m, cells in base.items()}
     rows = {label[m]: cells for m, cells in base.items()}
     columns = columns_of(rows)
-    scores = score_cells(rows)
+    stale = superseded_columns(results, report.cells[setting])
+    scores = mark(score_cells(rows), stale, label)
     digits = digits_for({m: {c: (s["mean"], 0.0) for c, s in row.items()} for m, row in scores.items()})
-    blocks: list[Block] = [Heading(title, 3), Table("results", title, "", scores, columns, digits,
-                                                     separated_best(rows, intervals))]
+    blocks: list[Block] = [Heading(title, 3), Table("results", title, superseded_note() if stale else "", scores,
+                                                     columns, digits, separated_best(rows, intervals))]
     families = {family(c) for c in columns}
     quotable = [c for c in ORDER if (c in PAPER_COLUMNS and c in families) or c in ("average", WORST)]
     scope = "" if set(PAPER_ATTACKS) <= families else "; its Average and Worst over all its attacks"
@@ -639,10 +760,26 @@ def setting_blocks(report: Report, setting: Setting, paper: bool) -> list[Block]
         blocks += [Table("ci", title, CI_NOTE, ci_cells(rows, intervals), columns, digits),
                    Table("statistics", title, STATS_NOTE, stats, columns_of(stats), digits)]
     if setting in report.beyond:
-        found = {seeds_label(m, len(cells[WORST])): cells
-                 for m, cells in by_method(results, report.beyond[setting]).items()}
-        blocks.append(Table("beyond", title, BEYOND_NOTE, score_cells(found), columns_of(found), digits,
-                            separated_best(found, intervals)))
+        beyond = by_method(results, report.beyond[setting])
+        named = {m: seeds_label(m, len(cells[WORST])) for m, cells in beyond.items()}
+        found = {named[m]: cells for m, cells in beyond.items()}
+        blocks.append(Table("beyond", title, BEYOND_NOTE, mark(score_cells(found), stale, named), columns_of(found),
+                            digits, separated_best(found, intervals)))
+    return blocks
+
+
+def search_blocks(report: Report, setting: Setting) -> list[Block]:
+    """A setting where only attacks beyond the paper's ran: their table, with its CIs where rows have seeds."""
+    rows = {seeds_label(m, len(cells[NATURAL])): cells
+            for m, cells in by_method(report.results, report.searched[setting]).items()}
+    scores = score_cells(rows)
+    digits = digits_for({m: {c: (s["mean"], 0.0) for c, s in row.items()} for m, row in scores.items()})
+    blocks: list[Block] = [Heading(setting.heading, 3), Table("search", setting.heading, SEARCH_NOTE, scores,
+                                                               columns_of(rows), digits,
+                                                               separated_best(rows, report.intervals))]
+    if any(len(cells[NATURAL]) > 1 for cells in rows.values()):
+        blocks.append(Table("ci", setting.heading, CI_NOTE, ci_cells(rows, report.intervals), columns_of(rows),
+                            digits))
     return blocks
 
 
@@ -654,8 +791,8 @@ def report_blocks(results: Results, paper: bool = False, summary_only: bool = Fa
     if summary_only:
         return blocks
     blocks += [Heading(SCORE_TITLE, 2), Heading(COLUMNS_NOTE, 0)]
-    for setting in report.complete:
-        blocks += setting_blocks(report, setting, paper)
+    for setting in sorted({*report.complete, *report.searched}, key=list(report.cells).index):
+        blocks += setting_blocks(report, setting, paper) if setting in report.complete else search_blocks(report, setting)
     blocks.append(Heading("Computational cost (training hours per 1e6 steps; evaluation seconds per 50 episodes)", 2))
     for env, rows in cost_rows(results).items():
         blocks += [Heading(env, 3), Table("cost", env, "", score_cells(rows), columns_of_cost(rows), 2)]
@@ -827,7 +964,8 @@ def clean(cell: dict[str, Any]) -> dict[str, Any]:
     return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in cell.items()}
 
 
-CSV_FIELDS = ("section", "title", "method", "column", "label", "mean", "std", "low", "high", "iqm", "p", "text", "bold")
+CSV_FIELDS = ("section", "title", "method", "column", "label", "mean", "std", "low", "high", "iqm", "p", "text", "mark",
+              "bold")
 
 
 def csv_text(blocks: list[Block]) -> str:

@@ -60,6 +60,7 @@ import yaml
 from tirl.errors import UsageError
 from tirl.experiments.store import DONE, FAILED, Store, canonical, claim_live
 from tirl.presets import PRESETS, preset
+from tirl.revisions import superseding
 
 NATURAL = "natural"
 SA, ATLA = ("sa_reg", "sa_eps", "sa_steps"), ("atla_steps", "atla_eps", "atla_every", "atla_ramp")
@@ -633,6 +634,36 @@ def register(plan: Plan, store: Store) -> None:
             store.register_eval_job(job.hash, job.run, job.attack)
 
 
+def superseded_cells(job: EvalJob, revisions: dict[tuple, int | None], has_t: bool) -> list[tuple[str, float]]:
+    """The (threat, eps) cells of an evaluation job stored at a revision of its attack that a later fix changes
+    (tirl.revisions); has_t: the evaluated agent has a T (its own, a denoiser or a test-time one)."""
+    return [(threat, eps) for threat, eps in job.cells
+            if (key := (job.run, job.attack, eps, threat, job.episodes, job.options)) in revisions
+            and superseding(job.attack, revisions[key], threat, has_t)]
+
+
+def reopen_superseded(plan: Plan, store: Store, log: Log) -> None:
+    """Set pending again every done evaluation job with superseded cells whose run has a checkpoint to evaluate,
+    so this run of the grid recomputes them; say how many cannot be (their run directory is gone)."""
+    from tirl.run import RunDir
+
+    defenses = {job.hash: job.config["defense"] for job in plan.train}
+    revisions, states = store.evaluation_revisions(), {row["hash"]: row for row in store.eval_jobs()}
+    gone = 0
+    for job in plan.evaluate:
+        has_t = job.settings.get("defense") is not None or defenses[job.run] != "none"
+        stale = superseded_cells(job, revisions, has_t)
+        if not stale or states[job.hash]["status"] != "done":
+            continue
+        if RunDir(Path(job.run_dir)).latest() is None:
+            gone += len(stale)
+        else:
+            store.reopen("eval_jobs", job.hash)
+            log(f"{job.label}: {len(stale)} superseded cell{'s' * (len(stale) > 1)}, to be recomputed")
+    if gone:
+        log(f"{gone} superseded cells cannot be recomputed here: their runs' checkpoints are gone")
+
+
 def job_states(store: Store) -> dict[str, dict[str, Any]]:
     """hash -> runs or eval_jobs row, for every job in the database."""
     return {row["hash"]: row for row in [*store.runs(), *store.denoisers(), *store.eval_jobs(), *store.certificates()]}
@@ -655,6 +686,7 @@ def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
     """Run every job not yet done, each once its dependencies are, at most backend.workers at a time and
     evaluations first, so results arrive run by run; returns counts by outcome."""
     register(plan, store)
+    reopen_superseded(plan, store, log)
     states = job_states(store)
     finished = {h for h, row in states.items() if row["status"] == "done"}
     todo = {j.hash: j for j in plan.jobs if j.hash not in finished}

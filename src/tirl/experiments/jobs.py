@@ -16,7 +16,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tirl.experiments.grid import NATURAL, CertifyJob, DenoiserJob, EvalJob, TrainGroup, TrainJob, config_digest
+from tirl.experiments.grid import (NATURAL, CertifyJob, DenoiserJob, EvalJob, TrainGroup, TrainJob, config_digest,
+                                   superseded_cells)
 from tirl.experiments.store import BUSY, CLAIMED, DONE, FAILED, Store, owner_id
 
 HEARTBEAT_S = 5.0
@@ -171,16 +172,21 @@ def certify(job: CertifyJob) -> dict[str, Any]:
 
 
 def evaluate(job: EvalJob, store: Store) -> dict[str, Any]:
-    """Evaluate the cells of job not yet in the database, storing each as soon as it is done."""
+    """Evaluate the cells of job not yet in the database or superseded there (tirl.revisions), storing
+    each as soon as it is done."""
+    from tirl.revisions import revision
     from tirl.evaluation import EvalSettings, Subject, attacked_arm, load_run, save_arm, validate
+    from tirl.run import RunDir
 
-    stored = store.evaluation_keys(job.run)
-    todo = [(t, e) for t, e in job.cells if (job.attack, e, t, job.episodes, job.options) not in stored]
-    if not todo:
-        return {}
     s = job.settings
     path = Path(job.run_dir)
     defense = s.get("defense")
+    stored = store.evaluation_revisions(job.run)
+    stale = superseded_cells(job, stored, defense is not None or RunDir(path).config().defense != "none")
+    todo = [(t, e) for t, e in job.cells
+            if (job.run, job.attack, e, t, job.episodes, job.options) not in stored or (t, e) in stale]
+    if not todo:
+        return {}
     with Subject.open(path, load_run(path, defense), job.episodes, s["seed"]) as subject:
         for threat, eps in todo:
             settings = EvalSettings(attacks=(job.attack,), eps=eps, threats=(threat,), episodes=job.episodes,
@@ -197,5 +203,5 @@ def evaluate(job: EvalJob, store: Store) -> dict[str, Any]:
                 "run": job.run, "attack": job.attack, "eps": eps, "threat": threat, "episodes": job.episodes,
                 "options": job.options, "returns": arm.returns, "lengths": arm.lengths, "mean": arm.mean,
                 "action_diff": arm.action_diff, "unchanged": arm.unchanged, "wall_s": arm.wall_s,
-                "prepare_s": time.perf_counter() - t0 - arm.wall_s})
+                "prepare_s": time.perf_counter() - t0 - arm.wall_s, "revision": revision(job.attack)})
     return {}

@@ -6,7 +6,9 @@ Tables:
   eval_jobs    one evaluation job per (run, attack, settings): its status, for claims and `grid status`
   certificates one certification job per (run, eps, episodes[, sigma, alpha]): BDR/VQ certified-step fraction
                and radii, or (sigma set) the Gaussian-smoothed policy's clean mean and certified return
-  evaluations  one row per (run, attack, eps, threat, episodes, options): per-episode returns and diagnostics
+  evaluations  one row per (run, attack, eps, threat, episodes, options): per-episode returns and diagnostics,
+               and the revision of the attack's definition it ran at (tirl.revisions)
+  superseded_evaluations  every evaluation row a rerun at a later revision replaced, as it was, and when
 Every write is one `BEGIN IMMEDIATE` transaction on a fresh connection, so several processes (local
 workers, Ray tasks on this host) may write at once; writers queue on the lock for up to BUSY_MS.
 Rows are upserted by their unique keys, so re-running a job never duplicates a result. A database made
@@ -36,7 +38,7 @@ STATUSES = ("pending", "running", "done", "failed")
 JOB_TABLES = ("runs", "denoisers", "eval_jobs", "certificates")
 CLAIMED, DONE, BUSY, FAILED = "claimed", "done", "busy", "failed"
 EVAL_KEY = ("run", "attack", "eps", "threat", "episodes", "options")
-EVAL_FIELDS = EVAL_KEY + ("returns", "lengths", "mean", "action_diff", "unchanged", "wall_s", "prepare_s")
+EVAL_FIELDS = EVAL_KEY + ("returns", "lengths", "mean", "action_diff", "unchanged", "wall_s", "prepare_s", "revision")
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -116,9 +118,29 @@ CREATE TABLE IF NOT EXISTS evaluations (
   updated REAL,
   UNIQUE (run, attack, eps, threat, episodes, options)
 );
+CREATE TABLE IF NOT EXISTS superseded_evaluations (
+  id INTEGER PRIMARY KEY,
+  run TEXT NOT NULL,
+  attack TEXT NOT NULL,
+  eps REAL NOT NULL,
+  threat TEXT NOT NULL,
+  episodes INTEGER NOT NULL,
+  options TEXT NOT NULL,
+  returns TEXT NOT NULL,
+  lengths TEXT NOT NULL,
+  mean REAL NOT NULL,
+  action_diff REAL,
+  unchanged REAL,
+  wall_s REAL,
+  prepare_s REAL,
+  revision INTEGER,
+  updated REAL,
+  replaced REAL NOT NULL
+);
 """
 ADDED_COLUMNS = {"certificates": ("sigma REAL", "alpha REAL", "mean REAL", "certified_return REAL",
-                                  "floor_known INTEGER")}  # the smoothed certificate (tirl.smoothing)
+                                  "floor_known INTEGER"),  # the smoothed certificate (tirl.smoothing)
+                 "evaluations": ("revision INTEGER",)}  # the attack's revision (tirl.revisions)
 
 
 def owner_id() -> str:
@@ -265,21 +287,41 @@ class Store:
                        {**sets, "hash": hash_, "owner": owner})
 
     def upsert_evaluation(self, row: dict[str, Any]) -> None:
-        """Insert or replace one evaluation cell by its unique key."""
+        """Insert or replace one evaluation cell by its unique key; a row it replaces at an older revision of
+        its attack is kept, as it was, in superseded_evaluations (the before of a fix's before and after)."""
         values = {k: row[k] for k in EVAL_FIELDS}
         for k in ("returns", "lengths"):
             values[k] = json.dumps(values[k])
         values["updated"] = time.time()
         names = ", ".join(values)
         updates = ", ".join(f"{k} = excluded.{k}" for k in values if k not in EVAL_KEY)
+        key = " AND ".join(f"{k} = :{k}" for k in EVAL_KEY)
         with self.transaction() as db:
+            db.execute(f"INSERT INTO superseded_evaluations ({names}, replaced) SELECT {names}, :updated "
+                       f"FROM evaluations WHERE {key} AND coalesce(revision, 0) < coalesce(:revision, 0)", values)
             db.execute(f"INSERT INTO evaluations ({names}) VALUES ({', '.join(':' + k for k in values)}) "
                        f"ON CONFLICT ({', '.join(EVAL_KEY)}) DO UPDATE SET {updates}", values)
 
-    def evaluation_keys(self, run: str) -> set[tuple]:
-        """(attack, eps, threat, episodes, options) of the cells of run already stored."""
-        rows = self.query("SELECT attack, eps, threat, episodes, options FROM evaluations WHERE run = ?", (run,))
-        return {(r["attack"], r["eps"], r["threat"], r["episodes"], r["options"]) for r in rows}
+    def evaluation_revisions(self, run: str | None = None) -> dict[tuple, int | None]:
+        """(run, attack, eps, threat, episodes, options) -> the attack revision it ran at, for the cells stored
+        (of one run, or of all)."""
+        where, args = ("WHERE run = ?", (run,)) if run is not None else ("", ())
+        rows = self.query(f"SELECT {', '.join(EVAL_KEY)}, revision FROM evaluations {where}", args)
+        return {tuple(r[k] for k in EVAL_KEY): r["revision"] for r in rows}
+
+    def superseded_evaluations(self) -> list[dict[str, Any]]:
+        """The rows reruns replaced, oldest first, per-episode lists decoded."""
+        rows = self.query("SELECT * FROM superseded_evaluations ORDER BY id")
+        for row in rows:
+            row["returns"], row["lengths"] = json.loads(row["returns"]), json.loads(row["lengths"])
+        return rows
+
+    def reopen(self, table: str, hash_: str) -> None:
+        """Set a done job pending again (its cells were superseded and its run can be evaluated anew)."""
+        assert table in JOB_TABLES
+        with self.transaction() as db:
+            db.execute(f"UPDATE {table} SET status = 'pending', owner = NULL, updated = ? "
+                       "WHERE hash = ? AND status = 'done'", (time.time(), hash_))
 
     def runs(self) -> list[dict[str, Any]]:
         return self.query("SELECT * FROM runs ORDER BY hash")
