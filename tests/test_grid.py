@@ -106,6 +106,8 @@ def test_cells_a_fix_supersedes_are_recomputed_where_the_run_is_at_hand_and_the_
         source.backup(copy)
         copy.execute("UPDATE evaluations SET revision = NULL WHERE attack = 'action-diff'")  # as before its fix
     before = {(r["run"], r["attack"]): r for r in Store(db).evaluations()}
+    assert main(["grid", "status", str(TINY), "--db", str(db)]) == 0
+    assert "cells stored: 12 of 12 (2 superseded by a later fix to their attack" in capsys.readouterr().out
     bdr = {r["hash"] for r in Store(db).runs() if r["defense"] == "bdr"}
     capsys.readouterr()
     assert main(["grid", "run", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
@@ -118,6 +120,9 @@ def test_cells_a_fix_supersedes_are_recomputed_where_the_run_is_at_hand_and_the_
             assert row["returns"] == before[key]["returns"]  # this fix does not move these tiny agents' returns
         else:
             assert row == before[key]  # SAC has no T: its gray-box Action Diff was never wrong
+    capsys.readouterr()
+    assert main(["grid", "status", str(TINY), "--db", str(local)]) == 0
+    assert "evaluation cells stored: 12 of 12\n" in capsys.readouterr().out
     kept = Store(db).superseded_evaluations()
     assert sorted(r["run"] for r in kept) == sorted(bdr) and all(r["revision"] is None for r in kept)
     assert main(["grid", "run", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0

@@ -642,17 +642,23 @@ def superseded_cells(job: EvalJob, revisions: dict[tuple, int | None], has_t: bo
             and superseding(job.attack, revisions[key], threat, has_t)]
 
 
+def superseded_in(plan: Plan, revisions: dict[tuple, int | None]) -> dict[str, list[tuple[str, float]]]:
+    """Evaluation job hash -> its superseded cells, for the jobs of plan that have any."""
+    defenses = {job.hash: job.config["defense"] for job in plan.train}
+    found = {job.hash: superseded_cells(job, revisions, job.settings.get("defense") is not None
+                                        or defenses[job.run] != "none") for job in plan.evaluate}
+    return {h: cells for h, cells in found.items() if cells}
+
+
 def reopen_superseded(plan: Plan, store: Store, log: Log) -> None:
     """Set pending again every done evaluation job with superseded cells whose run has a checkpoint to evaluate,
     so this run of the grid recomputes them; say how many cannot be (their run directory is gone)."""
     from tirl.run import RunDir
 
-    defenses = {job.hash: job.config["defense"] for job in plan.train}
-    revisions, states = store.evaluation_revisions(), {row["hash"]: row for row in store.eval_jobs()}
+    superseded, states = superseded_in(plan, store.evaluation_revisions()), job_states(store)
     gone = 0
     for job in plan.evaluate:
-        has_t = job.settings.get("defense") is not None or defenses[job.run] != "none"
-        stale = superseded_cells(job, revisions, has_t)
+        stale = superseded.get(job.hash)
         if not stale or states[job.hash]["status"] != "done":
             continue
         if RunDir(Path(job.run_dir)).latest() is None:
@@ -737,8 +743,7 @@ def job_status(row: dict[str, Any] | None, now: float) -> str:
 def status_lines(plan: Plan, store: Store | None) -> list[str]:
     """Counts per job kind and status, stored cells, then every job that is not done with its state."""
     states = job_states(store) if store is not None else {}
-    stored = {(r["run"], r["attack"], r["eps"], r["threat"], r["episodes"], r["options"])
-              for r in (store.evaluations() if store is not None else [])}
+    stored = store.evaluation_revisions() if store is not None else {}
     now = time.time()
     lines = [f"grid {plan.name}: {len(plan.train)} training jobs, "
              + (f"{len(plan.denoise)} denoiser jobs, " if plan.denoise else "")
@@ -760,5 +765,7 @@ def status_lines(plan: Plan, store: Store | None) -> list[str]:
                                + (f" [{state}]" if state.startswith("running (") else ""))
         lines.append(f"{kind}: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
     cells = [(j.run, j.attack, e, t, j.episodes, j.options) for j in plan.evaluate for t, e in j.cells]
-    lines.append(f"evaluation cells stored: {sum(c in stored for c in cells)} of {len(cells)}")
+    superseded = sum(map(len, superseded_in(plan, stored).values()))
+    lines.append(f"evaluation cells stored: {sum(c in stored for c in cells)} of {len(cells)}"
+                 + (f" ({superseded} superseded by a later fix to their attack: tirl.revisions)" if superseded else ""))
     return lines + details
