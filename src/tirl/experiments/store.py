@@ -40,7 +40,23 @@ CLAIMED, DONE, BUSY, FAILED = "claimed", "done", "busy", "failed"
 EVAL_KEY = ("run", "attack", "eps", "threat", "episodes", "options")
 EVAL_FIELDS = EVAL_KEY + ("returns", "lengths", "mean", "action_diff", "unchanged", "wall_s", "prepare_s", "revision")
 
-SCHEMA = """
+EVALUATION_COLUMNS = """id INTEGER PRIMARY KEY,
+  run TEXT NOT NULL REFERENCES runs(hash),
+  attack TEXT NOT NULL,
+  eps REAL NOT NULL,
+  threat TEXT NOT NULL,
+  episodes INTEGER NOT NULL,
+  options TEXT NOT NULL,
+  returns TEXT NOT NULL,
+  lengths TEXT NOT NULL,
+  mean REAL NOT NULL,
+  action_diff REAL,
+  unchanged REAL,
+  wall_s REAL,
+  prepare_s REAL,
+  updated REAL,
+  revision INTEGER"""  # an evaluation row; superseded_evaluations keeps replaced ones in the same columns
+SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS runs (
   hash TEXT PRIMARY KEY,
   env TEXT NOT NULL,
@@ -101,40 +117,11 @@ CREATE TABLE IF NOT EXISTS certificates (
   floor_known INTEGER
 );
 CREATE TABLE IF NOT EXISTS evaluations (
-  id INTEGER PRIMARY KEY,
-  run TEXT NOT NULL REFERENCES runs(hash),
-  attack TEXT NOT NULL,
-  eps REAL NOT NULL,
-  threat TEXT NOT NULL,
-  episodes INTEGER NOT NULL,
-  options TEXT NOT NULL,
-  returns TEXT NOT NULL,
-  lengths TEXT NOT NULL,
-  mean REAL NOT NULL,
-  action_diff REAL,
-  unchanged REAL,
-  wall_s REAL,
-  prepare_s REAL,
-  updated REAL,
+  {EVALUATION_COLUMNS},
   UNIQUE (run, attack, eps, threat, episodes, options)
 );
 CREATE TABLE IF NOT EXISTS superseded_evaluations (
-  id INTEGER PRIMARY KEY,
-  run TEXT NOT NULL,
-  attack TEXT NOT NULL,
-  eps REAL NOT NULL,
-  threat TEXT NOT NULL,
-  episodes INTEGER NOT NULL,
-  options TEXT NOT NULL,
-  returns TEXT NOT NULL,
-  lengths TEXT NOT NULL,
-  mean REAL NOT NULL,
-  action_diff REAL,
-  unchanged REAL,
-  wall_s REAL,
-  prepare_s REAL,
-  revision INTEGER,
-  updated REAL,
+  {EVALUATION_COLUMNS},
   replaced REAL NOT NULL
 );
 """
