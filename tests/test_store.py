@@ -10,6 +10,7 @@ import sqlite3
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -208,3 +209,27 @@ def test_a_certificate_row_keeps_its_smoothing_and_result(tmp_path, sigma, alpha
     (row,) = store.certificates()
     assert (row["sigma"], row["alpha"], row["status"]) == (sigma, alpha, "done")
     assert (row["mean"], row["certified_return"], row["floor_known"], row["certified"]) == (900.0, 412.5, 1, None)
+
+
+def test_a_heartbeat_the_database_refuses_once_is_skipped_and_the_beats_go_on(tmp_path, monkeypatch):
+    from tirl.errors import UsageError
+    from tirl.experiments import jobs
+
+    store = Store(tmp_path / "t.db")
+    store.register_run(RUN)
+    assert store.claim("runs", "r1", "fixture:1") == CLAIMED
+    calls = []
+
+    def flaky(table: str, hash_: str, owner: str) -> None:
+        calls.append(time.monotonic())
+        if len(calls) == 1:
+            raise UsageError("cannot use results database (database disk image is malformed)")
+
+    monkeypatch.setattr(jobs, "HEARTBEAT_S", 0.01)
+    monkeypatch.setattr(store, "heartbeat", flaky)
+    with jobs.Heartbeat(store, "runs", "r1", "fixture:1") as beats:
+        deadline = time.monotonic() + 60
+        while len(calls) < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert beats.thread.is_alive()
+    assert len(calls) >= 3  # the refused first beat did not stop the thread

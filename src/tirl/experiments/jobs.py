@@ -18,13 +18,15 @@ from typing import Any
 
 from tirl.experiments.grid import (NATURAL, CertifyJob, DenoiserJob, EvalJob, TrainGroup, TrainJob, config_digest,
                                    superseded_cells)
+from tirl.errors import UsageError
 from tirl.experiments.store import BUSY, CLAIMED, DONE, FAILED, Store, owner_id
 
 HEARTBEAT_S = 5.0
 
 
 class Heartbeat:
-    """While a job runs: refresh its claim every HEARTBEAT_S, so other runners see it is alive."""
+    """While a job runs: refresh its claim every HEARTBEAT_S, so other runners see it is alive; a beat the
+    database refuses (locked past its timeout, or unreadable for a moment) is skipped, not the end of the beats."""
 
     def __init__(self, store: Store, table: str, hash_: str, owner: str):
         self.store, self.table, self.hash, self.owner = store, table, hash_, owner
@@ -33,7 +35,8 @@ class Heartbeat:
 
     def beat(self) -> None:
         while not self.stop.wait(HEARTBEAT_S):
-            self.store.heartbeat(self.table, self.hash, self.owner)
+            with contextlib.suppress(UsageError):
+                self.store.heartbeat(self.table, self.hash, self.owner)
 
     def __enter__(self) -> "Heartbeat":
         self.thread.start()
