@@ -427,6 +427,20 @@ def test_cells_from_before_a_fix_to_their_attack_are_marked_with_what_is_built_o
     assert "‡" not in fresh  # every cell at its attack's current revision
 
 
+def test_a_cell_recomputed_after_a_fix_is_shown_before_and_after_and_no_longer_marked(tmp_path):
+    store = Store(fixed_database(tmp_path))
+    run = next(r for r in store.runs() if r["env"] == "Hopper-v5" and r["defense"] == "bdr")
+    store_cell(store, run["hash"], "action-diff", "gray", 0.075, [100.0, 300.0], at=0)  # as before the fix
+    assert "Recomputed after a fix" not in render(load_results(store, ["Hopper-v5"]), "md")
+    store_cell(store, run["hash"], "action-diff", "gray", 0.075, [50.0, 150.0])  # the rerun at the fixed revision
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    section = text.split("## Recomputed after a fix to the attack (before and after)\n\n")[1]
+    header, row = table_lines(section, "Hopper-v5")
+    assert header == ["Method", "Before the fix", "After", "Revision"]
+    assert row == ["SAC-TIRL-BDR (bin_width=0.1), Action Diff (gray-box, eps 0.075, 2 episodes)", "200", "100", "0 to 1"]
+    assert "‡" not in text  # the one superseded cell was replaced
+
+
 def test_json_and_csv_carry_every_table(tmp_path, capsys):
     db = fixed_database(tmp_path)
     assert main(["report", "--db", str(db), "--format", "json"]) == 0

@@ -29,7 +29,7 @@ import numpy as np
 
 from tirl.attacks import LEARNED_ATTACKS as LEARNED, PAPER_ATTACKS, attack_class
 from tirl.errors import UsageError
-from tirl.experiments.store import Store, canonical
+from tirl.experiments.store import EVAL_KEY, Store, canonical
 from tirl.paper import COLUMNS as PAPER_COLUMNS, PAPER, protocol
 from tirl.plots import pyplot, save_figure
 from tirl.presets import preset
@@ -50,7 +50,8 @@ REPORT_LABELS = {TRAIN_COST: "Train (h / 1e6 steps)", "steps": "Steps", "seeds":
                  "worst-of-all-white": "Worst of all (white-box)", "worst-of-all-from": "Worst of all from",
                  "clears-sac": "CI above SAC's", "iqm:average": "Average: IQM [95% CI]",
                  "iqm:worst-paired": "Worst (paired): IQM [95% CI]", "poi:average": "Average: P(> SAC)",
-                 "poi:worst-paired": "Worst (paired): P(> SAC)"}
+                 "poi:worst-paired": "Worst (paired): P(> SAC)", "before": "Before the fix", "after": "After",
+                 "revision": "Revision"}
 DEFAULT_OPTIONS = {"seed": 12_345, "max_steps": None, "attack_options": {}}
 PGD_WORDS = {"steps": "{} steps", "step_size": "step size {}", "restarts": "{} restarts"}
 SCORE_TITLE = ("Results (mean ± std over seeds; bold: the column's best, where its 95% CI lies above every other "
@@ -142,6 +143,7 @@ class Results:
     evaluations: list[dict[str, Any]]
     certificates: list[dict[str, Any]] = field(default_factory=list)
     excluded: list[dict[str, Any]] = field(default_factory=list)
+    replaced: list[dict[str, Any]] = field(default_factory=list)  # superseded rows a rerun replaced
 
 
 def load_results(store: Store, envs: Iterable[str] | None = None, seeds: Iterable[int] | None = None) -> Results:
@@ -160,7 +162,8 @@ def load_results(store: Store, envs: Iterable[str] | None = None, seeds: Iterabl
     certificates = [c for c in store.certificates() if c["status"] == "done" and c["run"] in runs]
     excluded = [e for e in evaluations if e["threat"] == "gray" and white_only(e["attack"])]
     kept = [e for e in evaluations if not (e["threat"] == "gray" and white_only(e["attack"]))]
-    return Results(runs, kept, certificates, excluded)
+    replaced = [denoised(e, runs) for e in store.superseded_evaluations() if e["run"] in runs]
+    return Results(runs, kept, certificates, excluded, replaced)
 
 
 @cache
@@ -796,7 +799,34 @@ def report_blocks(results: Results, paper: bool = False, summary_only: bool = Fa
     blocks.append(Heading("Computational cost (training hours per 1e6 steps; evaluation seconds per 50 episodes)", 2))
     for env, rows in cost_rows(results).items():
         blocks += [Heading(env, 3), Table("cost", env, "", score_cells(rows), columns_of_cost(rows), 2)]
-    return blocks + certificate_blocks(results)
+    return blocks + certificate_blocks(results) + recomputed_blocks(results)
+
+
+RECOMPUTED_TITLE = "Recomputed after a fix to the attack (before and after)"
+RECOMPUTED_NOTE = ("Cells a grid rerun replaced because a later fix changed them (tirl.revisions): the mean return "
+                   "as stored before, and as the fixed attack gives it on the same run and episodes.")
+
+
+def recomputed_blocks(results: Results) -> list[Block]:
+    """Per environment, every replaced cell's mean before and after (where the cell is still in the database)."""
+    current = {tuple(e[k] for k in EVAL_KEY): e for e in results.evaluations}
+    rows: dict[str, Cells] = {}
+    for old in results.replaced:
+        new = current.get(tuple(old[k] for k in EVAL_KEY))
+        if new is None:
+            continue
+        run = results.runs[old["run"]]
+        label = f"{run['method']}, {LABELS.get(old['attack'], old['attack'])} ({old['threat']}-box, eps {old['eps']:g}, " \
+                f"{old['episodes']} episodes)"
+        rows.setdefault(run["env"], {})[label] = {"before": {"mean": old["mean"], "std": math.nan},
+                                                  "after": {"mean": new["mean"], "std": math.nan},
+                                                  "revision": {"text": f"{old['revision'] or 0} to {new['revision']}"}}
+    blocks: list[Block] = [Heading(RECOMPUTED_TITLE, 2), Heading(RECOMPUTED_NOTE, 0)] if rows else []
+    for env, cells in sorted(rows.items()):
+        digits = digits_for({m: {c: (s["mean"], 0.0) for c, s in row.items() if "mean" in s} for m, row in cells.items()})
+        blocks += [Heading(env, 3), Table("recomputed", env, "", dict(sorted(cells.items())),
+                                          ["before", "after", "revision"], digits)]
+    return blocks
 
 
 def certificate_blocks(results: Results) -> list[Block]:
