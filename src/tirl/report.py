@@ -504,6 +504,11 @@ class Heading:
 Block = Table | Heading
 
 
+def cell_digits(cells: Cells) -> int:
+    """The decimals a table's numbers take (tirl.table.digits_for), from its cells' means."""
+    return digits_for({m: {c: (s["mean"], 0.0) for c, s in row.items() if "mean" in s} for m, row in cells.items()})
+
+
 def format_cell(cell: dict[str, Any], digits: int) -> str:
     """mean ± std, [low, high], IQM [low, high], a probability, or text; with its mark, if any."""
     if "mark" in cell:
@@ -724,7 +729,7 @@ def summary_blocks(report: Report) -> list[Block]:
         title = f"{env}, eps = {summary.eps:g}, {summary.episodes} episodes{budget}"
         cells = summary_cells(summary, report.intervals)
         columns = [c for c in SUMMARY_COLUMNS if any(c in row for row in cells.values())]
-        digits = digits_for({m: {c: (s["mean"], 0.0) for c, s in row.items() if "mean" in s} for m, row in cells.items()})
+        digits = cell_digits(cells)
         blocks += [Heading(title, 3), Table("summary", title, "", cells, columns, digits)]
     if report.summary:
         stale = any(s.superseded for s in report.summary.values())
@@ -747,7 +752,7 @@ def setting_blocks(report: Report, setting: Setting, paper: bool) -> list[Block]
     columns = columns_of(rows)
     stale = superseded_columns(results, report.cells[setting])
     scores = mark(score_cells(rows), stale, label)
-    digits = digits_for({m: {c: (s["mean"], 0.0) for c, s in row.items()} for m, row in scores.items()})
+    digits = cell_digits(scores)
     blocks: list[Block] = [Heading(title, 3), Table("results", title, superseded_note() if stale else "", scores,
                                                      columns, digits, separated_best(rows, intervals))]
     families = {family(c) for c in columns}
@@ -776,7 +781,7 @@ def search_blocks(report: Report, setting: Setting) -> list[Block]:
     rows = {seeds_label(m, len(cells[NATURAL])): cells
             for m, cells in by_method(report.results, report.searched[setting]).items()}
     scores = score_cells(rows)
-    digits = digits_for({m: {c: (s["mean"], 0.0) for c, s in row.items()} for m, row in scores.items()})
+    digits = cell_digits(scores)
     blocks: list[Block] = [Heading(setting.heading, 3), Table("search", setting.heading, SEARCH_NOTE, scores,
                                                                columns_of(rows), digits,
                                                                separated_best(rows, report.intervals))]
@@ -823,7 +828,7 @@ def recomputed_blocks(results: Results) -> list[Block]:
                                                   "revision": {"text": f"{old['revision'] or 0} to {new['revision']}"}}
     blocks: list[Block] = [Heading(RECOMPUTED_TITLE, 2), Heading(RECOMPUTED_NOTE, 0)] if rows else []
     for env, cells in sorted(rows.items()):
-        digits = digits_for({m: {c: (s["mean"], 0.0) for c, s in row.items() if "mean" in s} for m, row in cells.items()})
+        digits = cell_digits(cells)
         blocks += [Heading(env, 3), Table("recomputed", env, "", dict(sorted(cells.items())),
                                           ["before", "after", "revision"], digits)]
     return blocks
