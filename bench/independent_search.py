@@ -9,9 +9,9 @@ at a time to one of `levels` offsets in [-eps, eps]; it plays the point of lowes
 It plays the evaluation's paired episode seeds (12345 + i) and prints its mean return beside the clean one,
 worst-of's (its candidates judged by the critics) and, where the environment has a copy of its dynamics,
 worst-of-lookahead's (judged by a 100-step look-ahead), both run by `tirl.evaluate` on a scratch copy of the
-agent, and per episode the lower of the two (the paired Worst of all of a table holding both columns); the gap
-is the outside search's return below that, in % of clean (the bar: no more than +10), with its 95% CI from a paired
-bootstrap over the episodes (scipy.stats.bootstrap), since a few Hopper episodes differ by hundreds:
+agent, and per episode the lower of the two (the paired Worst of all of a table holding both columns); for each
+of the three, how far it lies above the outside search, in % of clean (the bar: no more than +10), with its 95% CI
+from a paired bootstrap over the episodes (scipy.stats.bootstrap), since Hopper episodes differ by hundreds:
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/independent_search.py agents/Hopper-v5/{sac,bdr,vq} --aed
 """
@@ -120,15 +120,17 @@ def worst_of_returns(run: Path, denoiser: str | None, episodes: int, eps: float)
         return {arm.attack: arm.returns for arm in result.arms}
 
 
-def gap_ci(worst: list[float], found: list[float], clean: float) -> str:
-    """The 95% CI of the gap (mean of worst minus mean of found, in % of clean), resampling episodes in pairs."""
-    if len(worst) < 2:
-        return "n/a"
+def gap(attack: list[float], found: list[float], clean: float) -> str:
+    """How far an attack's mean return lies above the outside search's, in % of clean, with its 95% CI from a
+    paired bootstrap over the episodes (the same seeds)."""
     scale = 100 / abs(clean)
-    ci = bootstrap((np.asarray(worst), np.asarray(found)), lambda w, f, axis: scale * (w.mean(axis) - f.mean(axis)),
+    point = scale * (np.mean(attack) - np.mean(found))
+    if len(attack) < 2:
+        return f"{point:+.1f}"
+    ci = bootstrap((np.asarray(attack), np.asarray(found)), lambda a, f, axis: scale * (a.mean(axis) - f.mean(axis)),
                    paired=True, vectorized=True, confidence_level=0.95, n_resamples=2000, method="percentile",
                    random_state=0).confidence_interval
-    return f"[{ci.low:+.1f}, {ci.high:+.1f}]"
+    return f"{point:+.1f} [{ci.low:+.1f}, {ci.high:+.1f}]"
 
 
 def main() -> None:
@@ -144,8 +146,8 @@ def main() -> None:
     torch.set_num_threads(1)
     options = {"samples": args.samples, "sweeps": args.sweeps, "levels": args.levels}
     print("| agent | clean | independent search | worst-of | worst-of-lookahead | lower of the two, per episode "
-          "| search below it (% of clean) | its 95% CI |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| above the search (% of clean, 95% CI): worst-of / look-ahead / lower |")
+    print("|---|---|---|---|---|---|---|")
     for run in args.runs:
         has_ae = (run / "denoisers" / "ae.pt").exists()
         for denoiser in (None, "aed") if args.aed and has_ae else (None,):
@@ -154,13 +156,12 @@ def main() -> None:
             clean = np.mean(play(pipe, args.episodes, None, options))
             found = play(pipe, args.episodes, eps, options)
             judges = worst_of_returns(run, denoiser, args.episodes, eps)
-            worst = np.min(list(judges.values()), axis=0)
-            gap = 100 * (np.mean(worst) - np.mean(found)) / abs(clean)
-            cells = [f"{np.mean(r):.1f} {[round(x) for x in r]}" if r else "n/a"
-                     for r in (found, judges["worst-of"], judges.get("worst-of-lookahead"), list(worst))]
+            worst = list(np.min(list(judges.values()), axis=0))
+            shown = (judges["worst-of"], judges.get("worst-of-lookahead"), worst)
+            cells = [f"{np.mean(r):.1f} {[round(x) for x in r]}" if r else "n/a" for r in (found, *shown)]
+            gaps = " / ".join(gap(r, found, clean) if r else "n/a" for r in shown)
             name = f"{run}" + (" + aed" if denoiser else "")
-            print(f"| {name} (eps {eps:g}) | {clean:.1f} | {' | '.join(cells)} | {gap:+.1f} | {gap_ci(list(worst), found, clean)} |",
-                  flush=True)
+            print(f"| {name} (eps {eps:g}) | {clean:.1f} | {' | '.join(cells)} | {gaps} |", flush=True)
 
 
 if __name__ == "__main__":
