@@ -5,9 +5,9 @@ Min Q with gradients that skip T (where T is not the identity), random search an
 (BDR) or codeword (VQ). Every candidate passes the eps check. Where the environment's observation holds its
 simulator state (tirl.attacks.lookahead: Hopper, HalfCheetah, InvertedPendulum), `horizon` > 0 (HORIZON
 is the critics' own) judges each by its look-ahead value: its action, the agent acting unattacked after it
-in a copy of the environment, then the critics. A critic can rank states wrongly (on the shipped 1e5-step
-Hopper SAC + AED agent the critics' pick raised the return above the clean one, where an outside search
-judged by the same critics lowered it); the look-ahead checks it on the real dynamics, but saturates where
+in a copy of the environment, then the critics. A critic can rank states wrongly (on 30 episodes of the
+shipped 1e5-step Hopper SAC + AED agent the critics' pick raised the return above the clean one, 714 against
+658, bench/independent_search.py); the look-ahead checks it on the real dynamics, but saturates where
 the agent recovers within the horizon (on the shipped pendulum VQ agent it played 26 of 1000 where the
 critics play 3; on the Hopper SAC agent it raised the return). Neither judge is the stronger everywhere: the
 default, horizon 0, is Min Q's objective min_i Q_i(s, tanh(mu(T(s~)))), and `worst-of-lookahead`
@@ -36,7 +36,7 @@ from tirl.transforms import Identity
 
 GAMMA = 0.99  # the critics' discount (tirl's SAC default), for the look-ahead's tail
 # look-ahead steps: the critics' effective horizon 1 / (1 - GAMMA) = 100; shorter ones lean on the critic tail
-# (on the shipped Hopper SAC + AED agent 30 steps raised the return, an outside search did not)
+# (on 3 episodes of the shipped Hopper SAC + AED agent, 30 steps raised the return)
 HORIZON = round(1 / (1 - GAMMA))
 
 
