@@ -634,9 +634,10 @@ def register(plan: Plan, store: Store) -> None:
             store.register_eval_job(job.hash, job.run, job.attack)
 
 
-def superseded_cells(job: EvalJob, revisions: dict[tuple, int | None], has_t: bool) -> list[tuple[str, float]]:
+def superseded_cells(job: EvalJob, revisions: dict[tuple, int | None], defense: str) -> list[tuple[str, float]]:
     """The (threat, eps) cells of an evaluation job stored at a revision of its attack that a later fix changes
-    (tirl.revisions); has_t: the evaluated agent has a T (its own, a denoiser or a test-time one)."""
+    (tirl.revisions); defense: the run's own (the agent has a T with it, or with a test-time denoiser or T)."""
+    has_t = defense != "none" or job.settings.get("defense") is not None
     return [(threat, eps) for threat, eps in job.cells
             if (key := (job.run, job.attack, eps, threat, job.episodes, job.options)) in revisions
             and superseding(job.attack, revisions[key], threat, has_t)]
@@ -645,8 +646,7 @@ def superseded_cells(job: EvalJob, revisions: dict[tuple, int | None], has_t: bo
 def superseded_in(plan: Plan, revisions: dict[tuple, int | None]) -> dict[str, list[tuple[str, float]]]:
     """Evaluation job hash -> its superseded cells, for the jobs of plan that have any."""
     defenses = {job.hash: job.config["defense"] for job in plan.train}
-    found = {job.hash: superseded_cells(job, revisions, job.settings.get("defense") is not None
-                                        or defenses[job.run] != "none") for job in plan.evaluate}
+    found = {job.hash: superseded_cells(job, revisions, defenses[job.run]) for job in plan.evaluate}
     return {h: cells for h, cells in found.items() if cells}
 
 

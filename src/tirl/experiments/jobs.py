@@ -185,7 +185,7 @@ def evaluate(job: EvalJob, store: Store) -> dict[str, Any]:
     path = Path(job.run_dir)
     defense = s.get("defense")
     stored = store.evaluation_revisions(job.run)
-    stale = superseded_cells(job, stored, defense is not None or RunDir(path).config().defense != "none")
+    stale = superseded_cells(job, stored, RunDir(path).config().defense)
     todo = [(t, e) for t, e in job.cells
             if (job.run, job.attack, e, t, job.episodes, job.options) not in stored or (t, e) in stale]
     if not todo:
