@@ -19,6 +19,9 @@ step's): on a machine loaded past its cores these distort far less than wall tim
 
 Both cores (--both-cores): one run and the --seeds ensemble each as one process at 2 torch threads and
 as 2 concurrent processes at 1 thread (aggregate steps/s of the two), to pick how a grid fills 2 cores.
+--device cuda runs tirl (and SB3) on the GPU: --seeds takes several ensemble sizes (--seeds 5 15 50), the
+clocks synchronise the device before reading, and the roof times the recorded products on the GPU too.
+
 --segments S splits the timed window into S equal parts and prints each part's step time of every VQ
 row against defense none's same part (is the VQ overhead growing as training goes on?); --concurrent
 starts every configuration of a repeat at once, so a long VQ-vs-none window sees the same machine load.
@@ -29,6 +32,8 @@ starts every configuration of a repeat at once, so a long VQ-vs-none window sees
     python bench/train_throughput.py --threads 1 --steps 1500 --warmup 5000 --seeds 5 --both-cores --codebook-sizes
     python bench/train_throughput.py --threads 1 --steps 20000 --warmup 5000 --codebook-sizes 500000 --peers \
         --segments 4 --concurrent                                    # VQ over a long run (issue 26.5)
+    python bench/train_throughput.py --device cuda --threads 1 --steps 1000 --warmup 1000 --seeds 5 15 50 \
+        --codebook-sizes 500000 --peers sb3                          # the GPU benchmark (issue 26.4)
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 ENV_ID = "Hopper-v5"
+DEVICE = "cpu"  # the worker's --device (set by worker(); the clocks synchronise it)
 
 
 GEMM_OPS = ("mm", "bmm", "baddbmm", "addmm")
@@ -82,17 +88,17 @@ def gemm_seconds(calls: list[tuple[Any, list, dict]], min_time: float = 0.2,
 
     def tensor(shape, stride, dtype):
         size = 1 + sum((n - 1) * s for n, s in zip(shape, stride))
-        return torch.as_strided(torch.randn(size).to(dtype), shape, stride)
+        return torch.as_strided(torch.randn(size, device=DEVICE).to(dtype), shape, stride)
 
     work = [(f, [tensor(*a) if isinstance(a, tuple) else a for a in args], kw) for f, args, kw in calls]
     best = (float("inf"), float("inf"))
     for r in range(rounds + 1):  # round 0 warms up
         n, (t0, c0) = 0, clock()
-        while (elapsed := time.perf_counter() - t0) < min_time or n == 0:
+        while (elapsed := clock()[0] - t0) < min_time or n == 0:
             for f, args, kw in work:
                 f(*args, **kw)
             n += 1
-        cpu = time.process_time() - c0
+        cpu = clock()[1] - c0
         best = (min(best[0], elapsed / n), min(best[1], cpu / n)) if r else best
     return best
 
@@ -118,8 +124,12 @@ Seconds = list[tuple[float, float]]  # (wall, CPU) seconds of each segment of a 
 
 
 def clock() -> tuple[float, float]:
-    """Wall-clock and this process's CPU seconds (all its threads): on a loaded machine the CPU seconds of a
-    1-thread run are the steadier figure."""
+    """Wall-clock and this process's CPU seconds (all its threads), after the GPU's queued work where DEVICE is
+    one: on a loaded machine the CPU seconds of a 1-thread run are the steadier figure."""
+    if DEVICE == "cuda":
+        import torch
+
+        torch.cuda.synchronize()
     return time.perf_counter(), time.process_time()
 
 
@@ -132,6 +142,8 @@ def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, o
              precision: str = "fp32", segments: int = 1) -> tuple[Seconds, tuple[float, float]]:
     """Wall and CPU seconds of each segment of the N steps after tirl's Trainer's first update (timestamps around
     update()), and the seconds of one update's GEMMs alone."""
+    import torch
+
     from tirl import train as training
     from tirl.run import TrainConfig
 
@@ -139,7 +151,7 @@ def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, o
     config = TrainConfig(env_id=ENV_ID, defense=defense, codebook_size=codebook_size, steps=total,
                          warmup_steps=warmup, eval_every=10 * total, checkpoint_every=10 * total,
                          eval_episodes=1, replay_size=total, precision=precision)
-    trainer = training.start(config, out_dir, progress=False)
+    trainer = training.start(config, out_dir, progress=False, device=torch.device(DEVICE))
     marks: dict[int, tuple[float, float]] = {}
     edges = window_marks(warmup, steps, segments)
     update = trainer.update
@@ -162,12 +174,15 @@ def run_ensemble(configs: list, warmup: int, steps: int, out_dir: Path,
     seconds of one ensemble update's GEMMs alone."""
     import dataclasses
 
+    import torch
+
     from tirl import seeds as ensembles
 
     total = warmup + steps
     configs = [dataclasses.replace(c, steps=total, warmup_steps=warmup, eval_every=10 * total,
                                    checkpoint_every=10 * total, eval_episodes=1, replay_size=total) for c in configs]
-    ensemble = ensembles.start_ensemble(configs, [out_dir / f"m{i}" for i in range(len(configs))], progress=False)
+    ensemble = ensembles.start_ensemble(configs, [out_dir / f"m{i}" for i in range(len(configs))], progress=False,
+                                        device=torch.device(DEVICE))
     marks: dict[int, tuple[float, float]] = {}
     edges = window_marks(warmup, steps, segments)
     update = ensembles.update
@@ -234,7 +249,7 @@ def run_sb3(warmup: int, steps: int, segments: int = 1,
     model = SAC("MlpPolicy", make_env(ENV_ID, seed=0), learning_starts=warmup, batch_size=256,
                 buffer_size=last, learning_rate=3e-4, gamma=0.99, tau=0.005, ent_coef="auto",
                 train_freq=1, gradient_steps=1, policy_kwargs={"net_arch": [256, 256]},
-                seed=0, verbose=0, **({} if jax else {"device": "cpu"}))
+                seed=0, verbose=0, **({} if jax else {"device": DEVICE}))
     model.learn(total_timesteps=last, callback=stamps)
     seconds = durations(stamps.marks, edges)
     if jax:
@@ -244,6 +259,8 @@ def run_sb3(warmup: int, steps: int, segments: int = 1,
 
 def worker(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one measurement described by spec in this (fresh) process; returns its numbers."""
+    global DEVICE
+    DEVICE = spec.get("device", "cpu")
     set_threads(spec["threads"])
     import torch
 
@@ -329,7 +346,8 @@ def machine_info(threads: int) -> dict[str, Any]:
 
     cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
                 if line.startswith("model name")), platform.processor())
-    return {"cpu": cpu, "nproc": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
+    gpu = torch.cuda.get_device_name() if torch.cuda.is_available() else None
+    return {"cpu": cpu, "gpu": gpu, "nproc": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
             "python": platform.python_version(), "torch": torch.__version__,
             "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
             "threads": threads, "loadavg_start": os.getloadavg()}
@@ -337,29 +355,34 @@ def machine_info(threads: int) -> dict[str, Any]:
 
 def specs(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """The measurements to run, keyed by a display label (a peer that is not importable: one line, skipped)."""
-    base = {"threads": args.threads, "warmup": args.warmup, "steps": args.steps, "segments": args.segments}
+    base = {"threads": args.threads, "warmup": args.warmup, "steps": args.steps, "segments": args.segments,
+            "device": args.device}
     out = {"tirl none": {**base, "impl": "tirl", "defense": "none"}}
     for peer in args.peers:
         if peer == "sbx" and importlib.util.find_spec("sbx") is None:
             print("sbx: skipped (sbx-rl is not importable here; `pip install sbx-rl` to time the JAX peer)")
             continue
         out[peer] = {**base, "impl": peer}
-    if args.seeds > 1:
-        out[f"tirl {args.seeds} seeds"] = {**base, "impl": "tirl-seeds", "seeds": args.seeds}
+    for n in ensembles(args):
+        out[f"tirl {n} seeds"] = {**base, "impl": "tirl-seeds", "seeds": n}
     if args.both_cores:
         for label in [label for label in out if label.startswith("tirl")]:
             out[f"{label} 2 threads"] = {**out[label], "threads": 2}
             out[f"{label} 2 procs"] = {**out[label], "procs": 2}
     if args.bf16:
         out["tirl none bf16"] = {**base, "impl": "tirl", "defense": "none", "precision": "bf16"}
-        if args.seeds > 1:
-            out[f"tirl {args.seeds} seeds bf16"] = {**base, "impl": "tirl-seeds", "seeds": args.seeds,
-                                                    "precision": "bf16"}
+        for n in ensembles(args):
+            out[f"tirl {n} seeds bf16"] = {**base, "impl": "tirl-seeds", "seeds": n, "precision": "bf16"}
     for k in args.codebook_sizes:
         out[f"tirl vq K={k}"] = {**base, "impl": "tirl", "defense": "vq", "codebook_size": k}
     if args.mixed:
         out["tirl mixed 15"] = {**base, "impl": "tirl-mixed", "seeds": 5, "codebook_size": 500_000}
     return out
+
+
+def ensembles(args: argparse.Namespace) -> list[int]:
+    """The --seeds ensemble sizes to time (a size of 1 is the plain run, timed anyway)."""
+    return [n for n in args.seeds if n > 1]
 
 
 def summarized(spec: dict[str, Any], runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -397,7 +420,8 @@ def cell(value: float | None, fmt: str, width: int, unit: str = "") -> str:
 def report(info: dict[str, Any], results: dict[str, dict[str, Any]],
            args: argparse.Namespace) -> dict[str, Any]:
     """Print the table and return the summary that --json writes."""
-    print(f"machine: {info['cpu']} | nproc {info['nproc']} (affinity {info['affinity']}) | "
+    gpu = f" | GPU {info['gpu']} (--device {args.device})" if args.device == "cuda" else ""
+    print(f"machine: {info['cpu']}{gpu} | nproc {info['nproc']} (affinity {info['affinity']}) | "
           f"torch {info['torch']} | SB3 {info['stable_baselines3']} | gymnasium {info['gymnasium']} | "
           f"threads {info['threads']} | loadavg at start {info['loadavg_start'][0]:.2f}")
     print(f"{ENV_ID}: warm-up {args.warmup} steps excluded, timed {args.steps} steps "
@@ -464,7 +488,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads in every subprocess")
     p.add_argument("--codebook-sizes", type=int, nargs="*", default=[10_000, 100_000, 500_000],
                    help="VQ codebook sizes K to time (give the flag with no values to skip VQ)")
-    p.add_argument("--seeds", type=int, default=1, help="also time this many seeds as one batched ensemble")
+    p.add_argument("--seeds", type=int, nargs="+", default=[1],
+                   help="also time this many seeds as one batched ensemble (several sizes: one row each)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where tirl and SB3 train")
     p.add_argument("--bf16", action="store_true", help="also time --precision bf16 (one run, and the ensemble)")
     p.add_argument("--mixed", action="store_true",
                    help="also time the mixed 15-member ensemble: SAC, BDR and VQ K=500000, 5 seeds each")
@@ -488,6 +514,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.steps < 1 or args.warmup < 1 or args.repeats < 1 or not 1 <= args.segments <= args.steps:
         raise SystemExit("--steps, --warmup and --repeats must be >= 1, --segments between 1 and --steps")
+    if args.device == "cuda" and not __import__("torch").cuda.is_available():
+        raise SystemExit("--device cuda: torch sees no CUDA device here; run without --device (the CPU)")
     if args.both_cores and args.threads != 1:
         raise SystemExit("--both-cores compares 2 threads and 2 processes against --threads 1; give --threads 1")
     info = machine_info(args.threads)

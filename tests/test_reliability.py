@@ -215,6 +215,7 @@ BAD_INPUT = [
     ("unknown defense", lambda d: ["train", "--defense", "jpeg", "--out", str(d / "new")], "unknown defense"),
     ("VQ K < 1", lambda d: ["train", "--defense", "vq", "--codebook-size", "0", "--out", str(d / "new")],
      "--codebook-size must be >= 1"),
+    ("unknown device", lambda d: ["train", "--device", "gpu", "--out", str(d / "new")], "unknown --device 'gpu'"),
     ("unknown attack", lambda d: ["evaluate", str(untrained_run(d / "r")), "--attacks", "fgsm"], "unknown attack"),
     ("negative eps", lambda d: ["evaluate", str(untrained_run(d / "r")), "--eps", "-1"], "--eps must be"),
     ("NaN eps", lambda d: ["evaluate", str(untrained_run(d / "r")), "--eps", "nan"], "--eps must be"),

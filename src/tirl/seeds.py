@@ -27,7 +27,7 @@ import torch
 from tirl.agent.sac import SAC
 from tirl.errors import UsageError
 from tirl.run import RunDir, TrainConfig
-from tirl.train import Trainer, resume, start, update, validate
+from tirl.train import CPU, Trainer, resume, start, update, validate
 from tirl.transforms.members import MemberTransforms
 
 
@@ -104,7 +104,7 @@ class SeedEnsemble:
         transform = MemberTransforms([m.agent.transform for m in members])
         with torch.random.fork_rng():  # its random init is overwritten; the members' RNG streams stay as they are
             self.agent = SAC(first.agent.obs_dim, first.agent.act_dim, transform, first.config.sac,
-                             ensemble=len(members), bf16=first.agent.bf16)
+                             ensemble=len(members), bf16=first.agent.bf16).to(first.device)
         self.nets = len(self.agent.optimizer.param_groups[0]["params"]) - len(list(transform.parameters()))
         self.own = [len(list(m.agent.transform.parameters())) for m in members]
         load_networks(self.agent, stacked([networks(m.agent) for m in members]))
@@ -125,7 +125,7 @@ class SeedEnsemble:
         if first.step < first.config.warmup_steps:
             return [m.explore(m.seen) for m in self.members]
         s = torch.cat([m.normalize(m.seen[None]) for m in self.members])
-        return list(self.agent.act(s, deterministic=False)[:, 0].numpy())
+        return list(self.agent.act(s, deterministic=False)[:, 0].cpu().numpy())
 
     def train(self) -> list[dict[str, Any]]:
         """Every member to config.steps in lockstep; one summary per member."""
@@ -177,14 +177,16 @@ def ensemble_key(config: TrainConfig) -> dict[str, Any] | None:
     return {key: values[key] for key in (*SHARED, "sa_steps")}
 
 
-def start_seeds(config: TrainConfig, seeds: list[int], outs: list[Path], progress: bool = True) -> SeedEnsemble:
+def start_seeds(config: TrainConfig, seeds: list[int], outs: list[Path], progress: bool = True,
+                device: torch.device = CPU) -> SeedEnsemble:
     """New runs of config, one per seed, in outs (all checked before any is created)."""
-    return start_ensemble([dataclasses.replace(config, seed=s) for s in seeds], outs, progress)
+    return start_ensemble([dataclasses.replace(config, seed=s) for s in seeds], outs, progress, device)
 
 
-def start_ensemble(configs: list[TrainConfig], outs: list[Path], progress: bool = True) -> SeedEnsemble:
+def start_ensemble(configs: list[TrainConfig], outs: list[Path], progress: bool = True,
+                   device: torch.device = CPU) -> SeedEnsemble:
     """New runs of configs (seeds, defenses, SA settings that share SHARED), one in each of outs, trained
-    together (all checked before any is created)."""
+    together on device (all checked before any is created)."""
     configs = [c.resolved() for c in configs]
     check_members(configs)
     for c in configs:
@@ -192,17 +194,18 @@ def start_ensemble(configs: list[TrainConfig], outs: list[Path], progress: bool 
     for out in outs:
         if out.exists() and any(out.iterdir()):
             raise UsageError(f"{out} exists and is not empty; choose another --out")
-    return SeedEnsemble([start(c, out, progress) for c, out in zip(configs, outs)])
+    return SeedEnsemble([start(c, out, progress, device) for c, out in zip(configs, outs)])
 
 
-def resume_seeds(paths: list[Path], steps: int | None = None, progress: bool = True) -> SeedEnsemble:
+def resume_seeds(paths: list[Path], steps: int | None = None, progress: bool = True,
+                 device: torch.device = CPU) -> SeedEnsemble:
     """Runs trained together (or at the same step), continued together from their newest checkpoints."""
     runs = [RunDir(p) for p in paths]
     configs = [r.config() for r in runs]
     check_members([c if steps is None else dataclasses.replace(c, steps=steps) for c in configs])
     if len({checkpoint_step(r) for r in runs}) > 1:
         raise UsageError("runs at different steps cannot continue as one ensemble; resume them one by one")
-    return SeedEnsemble([resume(p, steps, progress) for p in paths])
+    return SeedEnsemble([resume(p, steps, progress, device) for p in paths])
 
 
 def checkpoint_step(run: RunDir) -> int:

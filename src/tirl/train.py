@@ -25,12 +25,14 @@ from tirl.agent import atla
 from tirl.agent.replay import ReplayBuffer
 from tirl.agent.sa import SARegularizer, actor_regularizer, validate_settings
 from tirl.agent.sac import SAC
+from tirl.device import rng_state, set_rng_state
 from tirl.envs import make_env
 from tirl.errors import NonFiniteObservation, UsageError
 from tirl.normalizer import Normalizer
 from tirl.run import RunDir, TrainConfig, agent_state, build_agent, restore
 
 PRECISIONS = ("fp32", "bf16")
+CPU = torch.device("cpu")  # the default device (tirl.device)
 EVAL_SEED = 12_345  # the official code's evaluation episode seeds: 12345 + i
 
 
@@ -52,6 +54,13 @@ def validate(config: TrainConfig) -> None:
         raise UsageError(f"--norm-freeze must be 'warmup', 'never' or a step number, got {config.norm_freeze!r}")
     validate_settings(config.sa_reg, config.sa_eps, config.sa_steps, config.sa_ramp)
     atla.validate_settings(config.atla_steps, config.atla_eps, config.atla_every, config.atla_ramp)
+
+
+def check_device(config: TrainConfig, device: torch.device) -> None:
+    """Refuse what cannot train on device (tirl.device) with one clear line."""
+    if config.atla_steps > 0 and device.type != "cpu":
+        raise UsageError(f"--pa-atla trains on the CPU only (its PA-AD director plays the victim in a CPU "
+                         f"environment), not --device {device.type}; use --device cpu")
 
 
 def sa_regularizer(config: TrainConfig) -> SARegularizer | None:
@@ -82,9 +91,9 @@ def generators(module: torch.nn.Module) -> list[torch.Generator]:
     return [v for m in module.modules() for v in vars(m).values() if isinstance(v, torch.Generator)]
 
 
-def as_batch(x: np.ndarray) -> torch.Tensor:
-    """numpy (B, ...) -> torch (1, B, ...): the agent's leading ensemble dimension."""
-    return torch.as_tensor(x).unsqueeze(0)
+def as_batch(x: np.ndarray, device: torch.device | None = None) -> torch.Tensor:
+    """numpy (B, ...) -> torch (1, B, ...) on device: the agent's leading ensemble dimension."""
+    return torch.as_tensor(x, device=device).unsqueeze(0)
 
 
 def check_finite(obs: np.ndarray, step: int) -> None:
@@ -102,7 +111,7 @@ def evaluate_policy(agent: SAC, normalizer: Normalizer, env_id: str, episodes: i
         obs, _ = env.reset(seed=EVAL_SEED + i)
         total, done = 0.0, False
         while not done:
-            a = agent.act(as_batch(normalizer(obs[None])), deterministic=True)[0, 0].numpy()
+            a = agent.act(as_batch(normalizer(obs[None]), agent.device), deterministic=True)[0, 0].cpu().numpy()
             obs, r, term, trunc, _ = env.step(a)
             total += float(r)
             done = term or trunc
@@ -114,10 +123,12 @@ def evaluate_policy(agent: SAC, normalizer: Normalizer, env_id: str, episodes: i
 class Trainer:
     """Holds the mutable training state so it can be checkpointed and resumed."""
 
-    def __init__(self, config: TrainConfig, run: RunDir, progress: bool = True):
-        self.config, self.run, self.progress = config, run, progress
+    def __init__(self, config: TrainConfig, run: RunDir, progress: bool = True,
+                 device: torch.device = CPU):
+        self.config, self.run, self.progress, self.device = config, run, progress, device
         torch.manual_seed(config.seed)  # before build_agent: --seed sets the initial weights too
         self.agent, self.normalizer = build_agent(config)
+        self.agent.to(device)  # (the same parameters, so the optimizer keeps them)
         self.replay = ReplayBuffer(config.replay_size, self.agent.obs_dim, self.agent.act_dim)
         self.env = make_env(config.env_id, seed=config.seed, action_range=config.action_range)
         self.rng = np.random.default_rng(config.seed)
@@ -133,7 +144,8 @@ class Trainer:
         return {**agent_state(self.agent, self.normalizer),
                 "progress": {"step": self.step, "episodes": self.episodes, "best_eval": self.best_eval},
                 "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state,
-                        "modules": [g.get_state() for g in generators(self.agent)]}, **extra}
+                        "modules": [g.get_state() for g in generators(self.agent)], **rng_state(self.device)},
+                **extra}
 
     def checkpoint(self) -> None:
         self.run.save_checkpoint(self.step, self.state(), self.replay)
@@ -145,6 +157,7 @@ class Trainer:
         progress = state["progress"]
         self.step, self.episodes, self.best_eval = progress["step"], progress["episodes"], progress["best_eval"]
         torch.set_rng_state(state["rng"]["torch"])
+        set_rng_state(self.device, state["rng"])
         self.rng.bit_generator.state = state["rng"]["numpy"]
         for g, saved in zip(generators(self.agent), state["rng"].get("modules", []), strict=False):
             g.set_state(saved)  # (checkpoints from before they were saved continue from a fresh stream)
@@ -152,7 +165,7 @@ class Trainer:
             self.adversary.load_state_dict(state["atla"], self.agent.obs_dim, self.agent.act_dim)
 
     def normalize(self, obs: np.ndarray) -> torch.Tensor:
-        return as_batch(self.normalizer(obs))
+        return as_batch(self.normalizer(obs), self.device)
 
     def observe(self, obs: np.ndarray) -> np.ndarray:
         """The observation the agent acts on and stores: attacked by the PA-ATLA adversary, if any."""
@@ -160,7 +173,8 @@ class Trainer:
 
     def sample(self) -> list[torch.Tensor]:
         obs, act, rew, next_obs, term = self.replay.sample(self.config.sac.batch_size, self.rng)
-        return [self.normalize(obs), as_batch(act), as_batch(rew), self.normalize(next_obs), as_batch(term)]
+        return [self.normalize(obs), as_batch(act, self.device), as_batch(rew, self.device), self.normalize(next_obs),
+                as_batch(term, self.device)]
 
     def train(self, stop_at_return: float | None = None) -> dict[str, Any]:
         """Run until config.steps (or until a periodic evaluation reaches stop_at_return)."""
@@ -237,7 +251,7 @@ class Trainer:
     def explore(self, obs: np.ndarray) -> np.ndarray:
         if self.step < self.config.warmup_steps:
             return self.rng.uniform(-1.0, 1.0, self.agent.act_dim).astype(np.float32)
-        return self.agent.act(self.normalize(obs[None]), deterministic=False)[0, 0].numpy()
+        return self.agent.act(self.normalize(obs[None]), deterministic=False)[0, 0].cpu().numpy()
 
     def update(self) -> dict[str, torch.Tensor]:
         return update(self.agent, [self])[0]
@@ -280,10 +294,12 @@ def update(agent: SAC, members: list[Trainer]) -> list[dict[str, torch.Tensor]]:
              **m.agent.transform.learn(x)} for i, (m, x) in enumerate(zip(members, s))]
 
 
-def start(config: TrainConfig, out: Path, progress: bool = True) -> Trainer:
-    """A new run in out (refusing a directory that holds another run)."""
+def start(config: TrainConfig, out: Path, progress: bool = True,
+          device: torch.device = CPU) -> Trainer:
+    """A new run in out (refusing a directory that holds another run), trained on device."""
     config = config.resolved()
     validate(config)
+    check_device(config, device)
     run = RunDir(out)
     if run.exists():
         raise UsageError(f"{out} already holds a run; use --resume {out} or choose another --out")
@@ -291,20 +307,22 @@ def start(config: TrainConfig, out: Path, progress: bool = True) -> Trainer:
         raise UsageError(f"{out} exists and is not empty; choose another --out")
     run.path.mkdir(parents=True, exist_ok=True)
     run.write_config(config)
-    return Trainer(config, run, progress)
+    return Trainer(config, run, progress, device)
 
 
-def resume(path: Path, steps: int | None = None, progress: bool = True) -> Trainer:
-    """Continue the run in path from its newest checkpoint (optionally to a new step budget)."""
+def resume(path: Path, steps: int | None = None, progress: bool = True,
+           device: torch.device = CPU) -> Trainer:
+    """Continue the run in path from its newest checkpoint (optionally to a new step budget), on device."""
     run = RunDir(path)
     config = run.config()
     if config.origin != "tirl":
         raise UsageError(f"{path} holds a model imported from {config.origin}; tirl cannot continue its training")
+    check_device(config, device)
     if steps is not None:
         config = dataclasses.replace(config, steps=steps)
         validate(config)
         run.write_config(config)
-    trainer = Trainer(config, run, progress)
+    trainer = Trainer(config, run, progress, device)
     if run.latest() is not None:
         trainer.resume()
     return trainer

@@ -42,7 +42,7 @@ def perturbed_states(policy: Policy, s: torch.Tensor, eps: list[float], steps: i
         return gaussian_kl(mean, log_std, *policy(x.reshape(shape))).reshape(-1)
 
     flat = s.detach().reshape(-1, shape[-1])
-    radius = eps[0] if len(set(eps)) == 1 else torch.tensor(eps).repeat_interleave(shape[1])[:, None]
+    radius = eps[0] if len(set(eps)) == 1 else torch.tensor(eps, device=s.device).repeat_interleave(shape[1])[:, None]
     s_adv = pgd_maximize(kl, flat, radius, PGDConfig(steps=steps)).reshape(shape)
     for x, x_adv, e in zip(s.detach(), s_adv, eps):
         check_budget(x, x_adv, e)
@@ -85,11 +85,12 @@ def actor_regularizer(members: list[SARegularizer | None], actor: Actor, transfo
     if not on:
         return lambda s: s.new_zeros(s.shape[0])
     eps, kappa = [members[i].eps_at(step) for i in on], [members[i].kappa for i in on]
-    weight = kappa[0] if len(set(kappa)) == 1 else torch.tensor(kappa)
+    device = next(actor.parameters()).device
+    weight = kappa[0] if len(set(kappa)) == 1 else torch.tensor(kappa, device=device)
     if len(on) == len(members):
         policy: Policy = lambda x: actor(transform(x))  # noqa: E731
         return lambda s: weight * sa_loss(policy, s, perturbed_states(policy, s, eps, members[on[0]].steps))
-    index, part = torch.tensor(on), transform.subset(on)
+    index, part = torch.tensor(on, device=device), transform.subset(on)
     policy = lambda x: actor(part(x), members=index)  # noqa: E731
 
     def regularizer(s: torch.Tensor) -> torch.Tensor:

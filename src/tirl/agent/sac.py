@@ -4,7 +4,7 @@ The critics see the standardized, untransformed state s; the actor sees T(s). On
 fused backward pass: critic, actor (through detached critic weights) and temperature losses are
 summed, and a single Adam steps all parameters (Adam is per-element, so this equals three Adams
 with the same learning rate). With `bf16` the update's matmuls run under bf16 autocast (AMX on
-recent Xeons); the networks return fp32, so losses, targets and the weights stay fp32.
+recent Xeons, or CUDA); the networks return fp32, so losses, targets and the weights stay fp32.
 """
 
 from __future__ import annotations
@@ -49,9 +49,14 @@ class SAC(nn.Module):
         params = [*self.actor.parameters(), *self.critic.parameters(), self.log_alpha, *transform.parameters()]
         self.optimizer = torch.optim.Adam(params, lr=config.lr, fused=True)
 
+    @property
+    def device(self) -> torch.device:
+        """Where the networks live (tirl.device)."""
+        return self.log_alpha.device
+
     def policy_input(self, s: torch.Tensor) -> torch.Tensor:
         """T(s): what the actor sees, always in fp32 (BDR bins and nearest codewords stay exact)."""
-        with torch.autocast("cpu", enabled=False):
+        with torch.autocast(self.device.type, enabled=False):
             return self.transform(s)
 
     @torch.no_grad()
@@ -69,7 +74,7 @@ class SAC(nn.Module):
         actor_regularizer(s), if given, is an extra actor loss per member (E,) on the batch states, e.g. the
         SA regularizer of `tirl.agent.sa`; it joins the same fused backward.
         """
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
             loss, metrics = self.losses(s, a, r, s2, terminated, actor_regularizer)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()

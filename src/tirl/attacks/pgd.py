@@ -43,11 +43,11 @@ def pgd_maximize(objective: Objective, s: torch.Tensor, eps: float, config: PGDC
     s = s.detach()
     step = config.step_size if config.step_size is not None else eps / max(config.steps, 1)
     track = config.keep_best or config.restarts > 0
-    best, best_val = s.clone(), torch.full(s.shape[:1], -torch.inf)
+    best, best_val = s.clone(), torch.full(s.shape[:1], -torch.inf, device=s.device)
     for _ in range(config.restarts + 1):
         x = s.clone()
         if config.random_start:
-            x = x + (torch.rand(s.shape, generator=generator) * 2 - 1) * eps
+            x = x + (torch.rand(s.shape, generator=generator).to(s.device) * 2 - 1) * eps  # CPU draws on any device
         for _ in range(config.steps):
             x.requires_grad_(True)
             value = objective(x)

@@ -58,6 +58,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-every", type=int, default=10_000)
     p.add_argument("--checkpoint-every", type=int, default=10_000)
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    p.add_argument("--device", default="auto",
+                   help="auto (a CUDA device where torch sees one, else the CPU), cpu or cuda: where the networks "
+                        "and updates run; not part of the run (it resumes and evaluates on any device)")
     p.add_argument("--out", type=Path, help="run directory (default: runs/<env>-<defense>-s<seed>)")
     p.add_argument("--resume", type=Path, nargs="+", metavar="DIR",
                    help="continue the run in DIR from its last checkpoint (several: as one ensemble)")
@@ -69,16 +72,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     import torch
 
     from tirl import train as training
+    from tirl.device import resolve_device
     from tirl.precision import resolve_precision
     from tirl.presets import preset
     from tirl.run import TrainConfig
     from tirl.seeds import parse_seeds, resume_seeds, start_seeds
 
     torch.set_num_threads(args.threads)
+    device, progress = resolve_device(args.device), not args.no_progress
     if args.resume is not None and len(args.resume) > 1:
-        return report(resume_seeds(args.resume, steps=args.steps, progress=not args.no_progress).train())
+        return report(resume_seeds(args.resume, steps=args.steps, progress=progress, device=device).train())
     if args.resume is not None:
-        trainer = training.resume(args.resume[0], steps=args.steps, progress=not args.no_progress)
+        trainer = training.resume(args.resume[0], steps=args.steps, progress=progress, device=device)
     else:
         preset(args.env)
         if args.pa_atla and args.atla_steps < 1:
@@ -94,7 +99,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                              checkpoint_every=args.checkpoint_every, sa_reg=args.sa_reg, sa_eps=args.sa_eps,
                              sa_steps=args.sa_steps, sa_ramp=args.sa_ramp,
                              atla_steps=args.atla_steps if args.pa_atla else 0, atla_eps=args.atla_eps,
-                             atla_every=args.atla_every, precision=resolve_precision(args.precision),
+                             atla_every=args.atla_every, precision=resolve_precision(args.precision, device.type),
                              action_range=args.action_range)
         if args.pa_atla:
             config = dataclasses.replace(config, atla_ramp=atla_ramp(config, args.atla_ramp))
@@ -102,9 +107,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.seeds is not None:
             seeds = parse_seeds(args.seeds)
             outs = [(args.out or Path("runs")) / f"{args.env}-{args.defense}{sa}-s{seed}" for seed in seeds]
-            return report(start_seeds(config, seeds, outs, progress=not args.no_progress).train())
+            return report(start_seeds(config, seeds, outs, progress=progress, device=device).train())
         out = args.out or Path("runs") / f"{args.env}-{args.defense}{sa}-s{args.seed}"
-        trainer = training.start(config, out, progress=not args.no_progress)
+        trainer = training.start(config, out, progress=progress, device=device)
     return report([{"run": str(trainer.run.path), **trainer.train()}])
 
 

@@ -25,6 +25,7 @@
                                       # smoothing: [0.2] adds, for every run, the certified return of its
                                       # policy smoothed by N(0, sigma^2 I), per sigma (alpha: 0.05; tirl.smoothing)
     threads: 1                        # torch threads per job
+    device: auto                      # where training jobs run: auto (CUDA where torch sees it), cpu, cuda
     ensemble: false                   # true: a cell's seeds train as one batched ensemble (not VQ, PA-ATLA)
 
 A file composes grids: `blocks:` (name -> a grid's keys) holds several grids, each block taking the file's
@@ -57,6 +58,7 @@ from typing import Any, Callable
 
 import yaml
 
+from tirl.device import DEVICES
 from tirl.errors import UsageError
 from tirl.experiments.store import DONE, FAILED, Store, canonical, claim_live
 from tirl.presets import PRESETS, preset
@@ -68,7 +70,7 @@ ROBUST_TRAINING = SA + ATLA  # SAC-SA's regularizer and PA-ATLA's adversary, com
 DEFENSE_PARAMS = {"none": ROBUST_TRAINING, "bdr": ("bin_width", "bdr_mode", *ROBUST_TRAINING),
                   "vq": ("codebook_size", "vq_mode", *ROBUST_TRAINING)}
 TOP_KEYS = ("name", "envs", "defenses", "seeds", "train", "denoisers", "test_transforms", "evaluate", "certify",
-            "threads", "ensemble")
+            "threads", "device", "ensemble")
 FILE_KEYS = ("include", "blocks")  # how a file composes grids; at its top level only
 SECTIONS = ("train", "evaluate", "certify")  # merged key by key where two grids meet; every other key replaces
 CERTIFY_KEYS = ("episodes", "max_steps", "smoothing", "alpha")
@@ -96,6 +98,7 @@ class TrainJob:
     threads: int = 1
     deps: tuple[str, ...] = ()
     ensemble: bool = False  # may train batched with its cell's other seeds (`ensemble: true`)
+    device: str = "auto"  # --device of the trainer (tirl.device; not part of the hash)
 
     @property
     def label(self) -> str:
@@ -113,6 +116,7 @@ class TrainGroup:
     members: tuple[TrainJob, ...]
     threads: int = 1
     deps: tuple[str, ...] = ()
+    device: str = "auto"
 
     @property
     def hash(self) -> str:
@@ -391,12 +395,15 @@ def expand_block(where: str, grid: dict[str, Any], root: Path, plan: Plan) -> No
     ensemble = grid.get("ensemble", False)
     if not isinstance(ensemble, bool):
         raise UsageError(f"{where}: ensemble must be true or false, got {ensemble!r}")
+    device = grid.get("device", "auto")
+    if device not in DEVICES:
+        raise UsageError(f"{where}: unknown device {device!r}; valid: {', '.join(DEVICES)}")
     cells = list(itertools.product(envs, defense_cells(where, grid["defenses"])))
     for seed in seeds:  # seed-major: a grid stopped early has every method at its first seeds
         for env, (defense, params) in cells:
             job = train_job(where, {**base, **params, "env_id": env, "defense": defense, "seed": seed},
                             root / str(grid["name"]), threads)
-            job.ensemble = ensemble
+            job.ensemble, job.device = ensemble, device
             plan.train.append(job)
             eps = eps_for(where, settings["eps"], env)
             plan.evaluate += eval_jobs(job, settings, eps, threads)
@@ -685,7 +692,7 @@ def group_of(job: TrainJob, todo: dict[str, Any]) -> TrainGroup | TrainJob:
                if isinstance(j, TrainJob) and j.ensemble and key is not None and ensemble_key(j) == key]
     for j in members or [job]:
         del todo[j.hash]
-    return TrainGroup(tuple(members), job.threads) if len(members) > 1 else job
+    return TrainGroup(tuple(members), job.threads, device=job.device) if len(members) > 1 else job
 
 
 def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:

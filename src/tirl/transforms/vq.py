@@ -10,7 +10,8 @@ The nearest-neighbour search is exact: brute force chunked over K for small code
 k-means codebooks (K >= index_min) a Voronoi-cell index (`vq_index.CodebookIndex`) that the k-means
 steps keep in step row by row; any other change to the codebook (initialize, load_state_dict, an
 in-place edit) is noticed through the tensor's version counter and rebuilds the index lazily, as
-does a 4x growth of distinct codewords (the cells are sized for them).
+does a 4x growth of distinct codewords (the cells are sized for them). A codebook on a CUDA device
+(`--device cuda`) is searched by brute force there: the index is a CPU structure.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ class VQ(Transform):
         if (memo is not None and memo[1] == self.codebook._version and memo[0].shape == x.shape
                 and torch.equal(memo[0], x)):
             return memo[2]
-        if self.mode == "kmeans" and self.K >= self.index_min:
+        if self.mode == "kmeans" and self.K >= self.index_min and x.device.type == "cpu":
             idx = self._synced_index().search(x)
         else:
             idx = brute_force_nearest(x, self.codebook.detach(), self.chunk_elems)
@@ -137,7 +138,7 @@ class VQ(Transform):
     def _kmeans_step(self, s: torch.Tensor, idx: torch.Tensor) -> None:
         codes, inverse = torch.unique(idx, return_inverse=True)
         n = torch.bincount(inverse, minlength=codes.shape[0]).to(s.dtype)
-        means = torch.zeros(codes.shape[0], self.dim).index_add_(0, inverse, s) / n[:, None]
+        means = s.new_zeros(codes.shape[0], self.dim).index_add_(0, inverse, s) / n[:, None]
         counts = torch.clamp(self.counts[codes] + n, max=self.count_cap)
         self.counts[codes] = counts
         rate = (n / counts)[:, None]

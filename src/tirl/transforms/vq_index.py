@@ -32,8 +32,8 @@ def brute_force_nearest(x: torch.Tensor, codebook: torch.Tensor, chunk_elems: in
     """Index of the nearest codeword for each row of x, scanning the codebook in chunks (no B x K matrix)."""
     norms = (codebook * codebook).sum(1)
     chunk = max(1, chunk_elems // max(x.shape[0], 1))
-    best_d = torch.full((x.shape[0],), math.inf, dtype=x.dtype)
-    best_i = torch.zeros(x.shape[0], dtype=torch.long)
+    best_d = torch.full((x.shape[0],), math.inf, dtype=x.dtype, device=x.device)
+    best_i = torch.zeros(x.shape[0], dtype=torch.long, device=x.device)
     for start in range(0, codebook.shape[0], chunk):
         # ||x - c||^2 - ||x||^2 = ||c||^2 - 2 x.c ; the row constant ||x||^2 does not change argmin
         d = torch.addmm(norms[start:start + chunk], x, codebook[start:start + chunk].T, alpha=-2.0)
