@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 from rliable import metrics
 
-from tirl import report
 from tirl.revisions import revision
 from tirl.cli import main
 from tirl.experiments.grid import config_digest, digest
 from tirl.experiments.store import Store, canonical
 from tirl.report import curve_label, load_results, render, training_curves
+from tirl.report import summary as verdict
 from tirl.presets import PRESETS
 from tirl.run import TrainConfig
 from tirl.stats import improvement_probability, iqm_cis, mean_cis
@@ -385,8 +385,8 @@ def test_the_verdict_names_the_defenses_whose_ci_clears_sac_at_the_papers_budget
     db = fixed_database(tmp_path)
     before = render(load_results(Store(db)), "md", summary=True)
     assert "- **Hopper-v5**: no defense at the paper's 1e6 steps with a SAC row beside it yet" in before
-    hopper = report.preset("Hopper-v5")
-    monkeypatch.setattr(report, "preset", lambda env: dataclasses.replace(hopper, train_steps=1000)
+    hopper = PRESETS["Hopper-v5"]
+    monkeypatch.setattr(verdict, "preset", lambda env: dataclasses.replace(hopper, train_steps=1000)
                         if env == "Hopper-v5" else PRESETS[env])  # the fixture's 1e3 steps as the paper's budget
     text = render(load_results(Store(db)), "md")
     line = next(x for x in text.splitlines() if x.startswith("- **Hopper-v5** at the paper's 1e3 steps: "))
