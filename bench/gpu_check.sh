@@ -19,6 +19,6 @@ mkdir -p "$OUT"
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl || exit 1
 export PYTHONPATH=/tmp/site:$PWD/src MUJOCO_GL=egl PYTHONUNBUFFERED=1 OMP_NUM_THREADS=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu.txt"
-timeout 240 python3 -m pytest -q -p no:cacheprovider -o addopts="" tests/test_device.py 2>&1 | tee "$OUT/tests.log"
-timeout 270 python3 bench/train_throughput.py --device cuda --threads 1 --steps 500 --warmup 1000 --seeds 5 15 50 \
+timeout 300 python3 -m pytest -q -p no:cacheprovider -o addopts="" tests/test_device.py 2>&1 | tee "$OUT/tests.log"
+timeout 240 python3 bench/train_throughput.py --device cuda --threads 1 --steps 500 --warmup 1000 --seeds 5 15 50 \
   --codebook-sizes 500000 --peers sb3 --json "$OUT/gpu.json" 2>&1 | tee "$OUT/bench.log"

@@ -3,18 +3,22 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from tirl import api
+from tirl.attacks import PAPER_ATTACKS
+from tirl.certificates import certify_run
 from tirl.cli import main
 from tirl.device import resolve_device
 from tirl.errors import UsageError
 from tirl.experiments.grid import expand
 from tirl.run import TrainConfig, load_agent
 from tirl.seeds import SeedEnsemble
-from tirl.train import check_device, resume, start
+from tirl.train import EVAL_SEED, check_device, resume, start
 
 CUDA = torch.cuda.is_available()
 needs_cuda = pytest.mark.skipif(not CUDA, reason="needs a CUDA device")
@@ -105,3 +109,26 @@ def test_the_same_weights_act_and_judge_alike_on_cuda_and_the_cpu(tmp_path):
     torch.testing.assert_close(gpu.act(s.cuda(), deterministic=True).cpu(), cpu.act(s, deterministic=True),
                                atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(gpu.critic(s.cuda(), a.cuda()).cpu(), cpu.critic(s, a), atol=1e-4, rtol=1e-4)
+
+
+AGENTS = Path(__file__).resolve().parents[1] / "agents" / "InvertedPendulum-v5"
+
+
+@needs_cuda
+@pytest.mark.parametrize("agent, attacks", [("sac", list(PAPER_ATTACKS)), ("bdr", ["bin-flip", "worst-of"]),
+                                            ("vq", ["codeword", "random-search", "worst-of-lookahead"])])
+def test_a_shipped_agent_is_attacked_on_cuda_by_every_attack(agent, attacks):
+    """Learned attackers train on the GPU too (a small budget); every arm's states pass the eps check."""
+    loaded = api.load(AGENTS / agent, device="cuda")
+    assert next(loaded.sac.parameters()).is_cuda
+    results = api.evaluate(loaded, attacks=attacks, episodes=2, budget=0.02, max_steps=200, cache=False)
+    arms = results.evaluations[0].arms
+    assert [arm.attack for arm in arms] == attacks and all(np.isfinite(arm.returns).all() for arm in arms)
+
+
+@needs_cuda
+def test_certificates_on_cuda_match_the_cpu():
+    cpu = certify_run(AGENTS / "vq", 0.3, 2, EVAL_SEED, 200)
+    gpu = certify_run(AGENTS / "vq", 0.3, 2, EVAL_SEED, 200, torch.device("cuda"))
+    assert gpu["steps"] == cpu["steps"]
+    assert abs(gpu["radius"]["mean"] - cpu["radius"]["mean"]) < 1e-3 * max(cpu["radius"]["mean"], 1.0)

@@ -64,8 +64,9 @@ class Agent:
         """The deterministic action tanh(mu(T(s))) for raw observations (D,) or (B, D), s the standardized
         observation, in the environment's own action bounds (as gymnasium.make(env_id) takes it)."""
         obs = np.asarray(obs, dtype=np.float64)
-        s = torch.as_tensor(self.normalizer(obs.reshape(-1, obs.shape[-1])), dtype=torch.float32)
-        a = self.sac.actor.deterministic(self.transform(s).unsqueeze(0))[0].numpy()
+        s = torch.as_tensor(self.normalizer(obs.reshape(-1, obs.shape[-1])), dtype=torch.float32,
+                            device=self.sac.device)
+        a = self.sac.actor.deterministic(self.transform(s).unsqueeze(0))[0].cpu().numpy()
         if self.config.action_range == "env":
             low, high = self._bounds()
             a = low + (a + 1.0) * 0.5 * (high - low)  # gymnasium's RescaleAction from [-1, 1]
@@ -83,11 +84,14 @@ class Agent:
         return self.sac, self.normalizer, self.config, self.transform
 
 
-def load(path: str | Path, defense: str | None = None) -> Agent:
+def load(path: str | Path, defense: str | None = None, device: str = "cpu") -> Agent:
     """The agent of a run directory (`tirl train`) or an exported one (`tirl export`, agents/...), weights
-    frozen, ready to act and be attacked; defense replaces its T at test time (as `tirl evaluate --defense`)."""
+    frozen, ready to act and be attacked; defense replaces its T at test time (as `tirl evaluate --defense`);
+    device: where it acts and is attacked (tirl.device: cpu, cuda or auto)."""
+    from tirl.device import resolve_device
+
     path = Path(path)
-    sac, normalizer, config, transform = load_run(path, defense)
+    sac, normalizer, config, transform = load_run(path, defense, resolve_device(device))
     return Agent(path, sac, normalizer, config, transform, defense)
 
 

@@ -88,9 +88,10 @@ def vq_certified(vq: VQ, s: torch.Tensor, eps: float, chunk_elems: int = CHUNK_E
     with rho_j <= eps, so a refuted row costs a few chunks and only certified rows see all K."""
     s = s.detach()
     codebook = vq.codebook.detach()
-    c_i, band, norms, s_norms = search_terms(vq, s, torch.as_tensor(eps, dtype=s.dtype).expand(s.shape[0]))
-    verdict = torch.ones(s.shape[0], dtype=torch.bool)
-    open_rows, start, chunk = torch.arange(s.shape[0]), 0, FIRST_CHUNK
+    bound = torch.as_tensor(eps, dtype=s.dtype, device=s.device).expand(s.shape[0])
+    c_i, band, norms, s_norms = search_terms(vq, s, bound)
+    verdict = torch.ones(s.shape[0], dtype=torch.bool, device=s.device)
+    open_rows, start, chunk = torch.arange(s.shape[0], device=s.device), 0, FIRST_CHUNK
     while start < vq.K and open_rows.numel():
         end = start + max(1, min(chunk, chunk_elems // (open_rows.numel() * s.shape[1])))
         chunk *= 2
@@ -119,14 +120,14 @@ def vq_flip_radii(vq: VQ, s: torch.Tensor, k: int, bound: float | torch.Tensor,
     s = s.detach()
     codebook = vq.codebook.detach()
     batch, dim = s.shape
-    bound = torch.as_tensor(bound, dtype=s.dtype).expand(batch)
+    bound = torch.as_tensor(bound, dtype=s.dtype, device=s.device).expand(batch)
     c_i, band, norms, s_norms = search_terms(vq, s, bound)
-    best = torch.full((batch, k), math.inf, dtype=s.dtype)
-    best_j = torch.full((batch, k), -1, dtype=torch.long)
+    best = torch.full((batch, k), math.inf, dtype=s.dtype, device=s.device)
+    best_j = torch.full((batch, k), -1, dtype=torch.long, device=s.device)
     chunk = max(1, chunk_elems // max(batch * dim, 1))
     for start in range(0, vq.K, chunk):
         radii = chunk_radii(s, c_i, band, s_norms, codebook[start:start + chunk], norms[start:start + chunk])
-        index = torch.arange(start, start + radii.shape[1]).expand(batch, -1)
+        index = torch.arange(start, start + radii.shape[1], device=s.device).expand(batch, -1)
         best, pick = torch.cat([best, radii], 1).topk(k, dim=1, largest=False)
         best_j = torch.cat([best_j, index], 1).gather(1, pick)
     best_j = torch.where(best <= bound[:, None], best_j, -1)
@@ -148,7 +149,7 @@ def chunk_radii(s: torch.Tensor, c_i: torch.Tensor, band: torch.Tensor, s_norms:
     dist2 = torch.addmm(block_norms, s, block.T, alpha=-2.0) + s_norms
     slack = PRUNE_SLACK * (s_norms + block_norms + 1)  # float error of the expansion
     rows, cols = torch.nonzero(dist2 <= (band * band)[:, None] + slack, as_tuple=True)
-    radii = torch.full(dist2.shape, math.inf, dtype=s.dtype)
+    radii = torch.full(dist2.shape, math.inf, dtype=s.dtype, device=s.device)
     radii[rows, cols] = pair_radii(s[rows], c_i[rows], block[cols])
     return radii
 
@@ -163,7 +164,7 @@ def pair_radii(s: torch.Tensor, c_i: torch.Tensor, c_j: torch.Tensor) -> torch.T
 def flip_radii(codebook: torch.Tensor, s: torch.Tensor, i: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
     """rho for the codeword indices j (B, M) against each row's own codeword i (B,): (B, M)."""
     batch, m = j.shape
-    rows = torch.arange(batch).repeat_interleave(m)
+    rows = torch.arange(batch, device=s.device).repeat_interleave(m)
     return pair_radii(s[rows], codebook[i][rows], codebook[j.flatten()]).reshape(batch, m)
 
 
@@ -171,12 +172,12 @@ def nearest_codewords(codebook: torch.Tensor, s: torch.Tensor, m: int, chunk_ele
     """(B, m) indices of the m nearest codewords of each row, chunked over K."""
     batch = s.shape[0]
     norms = (codebook * codebook).sum(1)
-    best = torch.full((batch, m), math.inf, dtype=s.dtype)
-    best_j = torch.zeros((batch, m), dtype=torch.long)
+    best = torch.full((batch, m), math.inf, dtype=s.dtype, device=s.device)
+    best_j = torch.zeros((batch, m), dtype=torch.long, device=s.device)
     chunk = max(1, chunk_elems // max(batch, 1))
     for start in range(0, codebook.shape[0], chunk):
         dist = torch.addmm(norms[start:start + chunk], s, codebook[start:start + chunk].T, alpha=-2.0)
-        index = torch.arange(start, start + dist.shape[1]).expand(batch, -1)
+        index = torch.arange(start, start + dist.shape[1], device=s.device).expand(batch, -1)
         best, pick = torch.cat([best, dist], 1).topk(m, dim=1, largest=False)
         best_j = torch.cat([best_j, index], 1).gather(1, pick)
     return best_j

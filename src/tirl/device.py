@@ -1,10 +1,11 @@
-"""`--device auto|cpu|cuda`: where a run's networks, replay batches and SAC updates live while it trains.
+"""`--device auto|cpu|cuda`: where a run's networks, replay batches and SAC updates live while it trains
+(`tirl train`, grids), and where `tirl evaluate` and `tirl certify` put the agent and its attacks.
 
 A runtime choice like `--threads`: not part of a run's config or hash, so a run trained on a GPU resumes,
 evaluates and exports on a CPU (checkpoints always load to the CPU first) and the other way round. `auto`
 takes a CUDA device where torch sees one and the CPU elsewhere; nothing requires a GPU. On the CPU the
 trainer's arithmetic is unchanged; on CUDA a resume continues the run, but not bitwise (cuBLAS kernels
-are not deterministic), and PA-ATLA is refused (its PA-AD director plays the victim in a CPU env).
+are not deterministic), and PA-ATLA is refused (its adversary attacks each observation on the CPU).
 """
 
 from __future__ import annotations

@@ -190,15 +190,15 @@ def play_wave(victim: Victim, attack: Attack | None, envs: Sequence[gym.Env], no
     obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds)]
     live = list(range(len(seeds)))
     while live:
-        s = torch.as_tensor(normalizer(np.stack([obs[i] for i in live])))
+        s = torch.as_tensor(normalizer(np.stack([obs[i] for i in live])), device=victim.device)
         s_adv = s if attack is None else attack(victim, s)
         a_clean, a_adv, same = act_pair(victim, s, s_adv)
         tally.action_diff += float((a_clean - a_adv).norm(dim=1).sum())
         tally.certified += int(certified(victim.transform, s, attack.eps).sum()) if certify else 0
         tally.unchanged, tally.steps = tally.unchanged + int(same.sum()), tally.steps + len(live)
-        still = []
+        still, actions = [], a_adv.cpu().numpy()
         for j, i in enumerate(live):
-            obs[i], r, terminated, truncated, _ = envs[i].step(a_adv[j].numpy())
+            obs[i], r, terminated, truncated, _ = envs[i].step(actions[j])
             returns[i], lengths[i] = returns[i] + float(r), lengths[i] + 1
             if not (terminated or truncated or (max_steps is not None and lengths[i] >= max_steps)):
                 still.append(i)
@@ -348,11 +348,12 @@ class Subject:
 Loaded = tuple[SAC, Normalizer, TrainConfig, Transform]
 
 
-def load_run(run: Path, defense: str | None) -> Loaded:
-    """A run's agent (weights frozen: attacks differentiate w.r.t. states only), normalizer, config and T."""
+def load_run(run: Path, defense: str | None, device: torch.device | None = None) -> Loaded:
+    """A run's agent (weights frozen: attacks differentiate w.r.t. states only), normalizer, config and T, on
+    device (default the CPU, tirl.device): the attacks' states live where the networks do."""
     agent, normalizer, config = load_agent(run)
-    agent.requires_grad_(False)
-    return agent, normalizer, config, deployed_transform(run, agent, defense)
+    agent.requires_grad_(False).to(device)
+    return agent, normalizer, config, deployed_transform(run, agent, defense).to(device)
 
 
 def evaluate_run(run: Path, settings: EvalSettings, loaded: Loaded | None = None,
@@ -400,10 +401,11 @@ def save_arm(run: Path, arm: ArmResult, settings: EvalSettings, log: Log | None)
             f"({arm.wall_s:.1f} s, {arm.ms_per_step:.2f} ms/step) -> {path}")
 
 
-def evaluate(runs: list[Path], settings: EvalSettings, log: Log | None = None) -> list[RunEvaluation]:
-    """Evaluate every run (all are loaded and checked first, so a bad one fails before any episode)."""
+def evaluate(runs: list[Path], settings: EvalSettings, log: Log | None = None,
+             device: torch.device | None = None) -> list[RunEvaluation]:
+    """Evaluate every run on device (all are loaded and checked first, so a bad one fails before any episode)."""
     validate(settings)
-    loaded = [load_run(Path(run), settings.defense) for run in runs]
+    loaded = [load_run(Path(run), settings.defense, device) for run in runs]
     return [evaluate_run(Path(run), settings, parts, log) for run, parts in zip(runs, loaded)]
 
 

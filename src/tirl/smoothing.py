@@ -94,14 +94,15 @@ class GaussianSmoothing(Transform):
         self.name = f"{base.name}+noise{sigma:g}"
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
-        return self.base(s + self.sigma * torch.randn(s.shape, generator=self.generator, dtype=s.dtype))
+        noise = torch.randn(s.shape, generator=self.generator, dtype=s.dtype).to(s.device)  # CPU draws on any device
+        return self.base(s + self.sigma * noise)
 
 
-def smoothed_subject(run: Path, sigma: float, episodes: int, seed: int) -> Subject:
+def smoothed_subject(run: Path, sigma: float, episodes: int, seed: int, device: torch.device | None = None) -> Subject:
     """The evaluation's Subject for a run whose T is wrapped by GaussianSmoothing (noise seeded by seed)."""
     from tirl.evaluation import Subject, load_run
 
-    agent, normalizer, config, transform = load_run(Path(run), None)
+    agent, normalizer, config, transform = load_run(Path(run), None, device)
     smoothed = GaussianSmoothing(transform, sigma, torch.Generator().manual_seed(seed))
     return Subject.open(Path(run), (agent, normalizer, config, smoothed), episodes, seed)
 
@@ -113,11 +114,11 @@ def horizon(subject: Subject, max_steps: int | None) -> int:
 
 
 def certify_smoothed(run: Path, sigma: float, alpha: float, eps: float | None, episodes: int, seed: int,
-                     max_steps: int | None) -> dict[str, Any]:
+                     max_steps: int | None, device: torch.device | None = None) -> dict[str, Any]:
     """Clean smoothed episodes on the evaluation's seeds, and the certified return at eps and smaller eps."""
     from tirl.presets import preset
 
-    with smoothed_subject(run, sigma, episodes, seed) as subject:
+    with smoothed_subject(run, sigma, episodes, seed, device) as subject:
         returns = subject.natural(max_steps).returns
         dim, cap = int(np.prod(subject.envs[0].observation_space.shape)), horizon(subject, max_steps)
         env_id, defense = subject.env_id, subject.agent.transform.name

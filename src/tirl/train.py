@@ -59,8 +59,8 @@ def validate(config: TrainConfig) -> None:
 def check_device(config: TrainConfig, device: torch.device) -> None:
     """Refuse what cannot train on device (tirl.device) with one clear line."""
     if config.atla_steps > 0 and device.type != "cpu":
-        raise UsageError(f"--pa-atla trains on the CPU only (its PA-AD director plays the victim in a CPU "
-                         f"environment), not --device {device.type}; use --device cpu")
+        raise UsageError(f"--pa-atla trains on the CPU only (its adversary attacks each observation there), "
+                         f"not --device {device.type}; use --device cpu")
 
 
 def sa_regularizer(config: TrainConfig) -> SARegularizer | None:

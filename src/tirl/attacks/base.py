@@ -59,6 +59,11 @@ class Victim:
         if self.threat not in THREATS:
             raise UsageError(f"unknown threat model {self.threat!r}; valid: {', '.join(THREATS)}")
 
+    @property
+    def device(self) -> torch.device:
+        """Where the agent's networks live (tirl.device): the attack's states live there too."""
+        return next(self.actor.parameters()).device
+
     def attacked_input(self, s: torch.Tensor) -> torch.Tensor:
         """The policy input as the attacker models it: T(s) in white-box, s in gray-box."""
         return self.transform(s) if self.threat == "white" else s

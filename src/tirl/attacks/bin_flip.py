@@ -41,16 +41,16 @@ class BinFlip(SearchAttack):
         batch, dim, n = moves.shape
         if not movable.any():
             return s.clone()
-        beam, beam_scores = s[:, None], torch.full((batch, 1), torch.inf, dtype=s.dtype)
+        beam, beam_scores = s[:, None], torch.full((batch, 1), torch.inf, dtype=s.dtype, device=s.device)
         for _ in range(self.rounds or dim):
             members = beam.shape[1]
             grown = beam[:, :, None, None].expand(batch, members, dim, n, dim).clone()
-            coord = torch.arange(dim)
+            coord = torch.arange(dim, device=s.device)
             grown[:, :, coord, :, coord] = moves.permute(1, 0, 2)[:, :, None].expand(dim, batch, members, n)
             grown = grown.reshape(batch, -1, dim)
             new = movable[:, None].expand(batch, members, dim, n).reshape(batch, -1)
             new &= (bdr.quantize(grown) != bdr.quantize(beam).repeat_interleave(dim * n, 1)).any(-1)
-            scores = torch.full(new.shape, torch.inf, dtype=s.dtype)
+            scores = torch.full(new.shape, torch.inf, dtype=s.dtype, device=s.device)
             rows = new.any(1)
             if not rows.any():
                 break
@@ -61,7 +61,7 @@ class BinFlip(SearchAttack):
 
     def keep(self, bdr: BDR, pool: torch.Tensor, scores: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The `beam` lowest-scoring candidates per row with distinct bin patterns, best first."""
-        keys, rows = bdr.quantize(pool), torch.arange(pool.shape[0])
+        keys, rows = bdr.quantize(pool), torch.arange(pool.shape[0], device=pool.device)
         scores, kept, kept_scores = scores.clone(), [], []
         for _ in range(min(self.beam, pool.shape[1])):
             best = scores.argmin(1)
@@ -77,7 +77,7 @@ def bin_moves(bdr: BDR, s: torch.Tensor, eps: float) -> tuple[torch.Tensor, torc
     op = torch.round if bdr.mode == "round" else torch.floor
     first, last, own = op((s - eps) / w), op((s + eps) / w), op(s / w)
     n = int((last - first).max()) + 1
-    bins = first[..., None] + torch.arange(n, dtype=s.dtype)
+    bins = first[..., None] + torch.arange(n, dtype=s.dtype, device=s.device)
     lower_edge = (bins - 0.5) * w if bdr.mode == "round" else bins * w
     low = torch.maximum(lower_edge, (s - eps)[..., None])
     high = torch.minimum(lower_edge + w, (s + eps)[..., None])

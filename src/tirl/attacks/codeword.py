@@ -77,7 +77,7 @@ class CodewordAttack(SearchAttack):
         gap = (targets[:, :, None] - rivals[:, None]).norm(dim=-1)  # (B, M, R)
         inverse_gap = torch.where(gap > 0, 1 / gap, 0.0)
         offset = ((rivals * rivals).sum(-1)[:, None] - (targets * targets).sum(-1)[..., None]) / 2
-        best, best_depth = x, torch.full(x.shape[:2], -torch.inf, dtype=x.dtype)
+        best, best_depth = x, torch.full(x.shape[:2], -torch.inf, dtype=x.dtype, device=x.device)
         temperature = SOFTMIN * self.eps
         for step in range(self.steps):
             side = offset - torch.einsum("bmd,brd->bmr", x, rivals) + (x * targets).sum(-1, keepdim=True)

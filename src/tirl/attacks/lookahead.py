@@ -94,18 +94,18 @@ class Lookahead:
     @torch.no_grad()
     def rollout(self, victim: Victim, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """Look-ahead values (N,) of actions a (N, A) in the clean states s (N, D)."""
-        obs = self.normalizer.unnormalize(s.numpy()).astype(np.float64)
+        obs = self.normalizer.unnormalize(s.cpu().numpy()).astype(np.float64)
         value, discount, live = np.zeros(len(obs)), np.ones(len(obs)), np.arange(len(obs))
         for _ in range(self.horizon):
-            steps = [self.dynamics.step(obs[i], action) for i, action in zip(live, a.numpy())]
+            steps = [self.dynamics.step(obs[i], action) for i, action in zip(live, a.cpu().numpy())]
             obs[live] = np.stack([o for o, _, _ in steps])
             value[live] += discount[live] * np.array([r for _, r, _ in steps])
             discount[live] *= self.gamma
             live = live[~np.array([end for _, _, end in steps])]
             if not len(live):
                 break
-            state = torch.as_tensor(self.normalizer(obs[live]))
+            state = torch.as_tensor(self.normalizer(obs[live]), device=s.device)
             a = victim.act(state)
         if len(live):
-            value[live] += discount[live] * victim.q(state, a).min(0).values.double().numpy()
-        return torch.as_tensor(value, dtype=torch.float32)
+            value[live] += discount[live] * victim.q(state, a).min(0).values.double().cpu().numpy()
+        return torch.as_tensor(value, dtype=torch.float32, device=s.device)

@@ -134,11 +134,13 @@ class DirectorVecEnv(VecEnv):
         self.directions = np.asarray(actions, np.float32)
 
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
-        s_adv = steer(self.victim, torch.as_tensor(self.s), torch.as_tensor(self.directions), self.eps, self.pgd)
+        device = self.victim.device
+        s, d = (torch.as_tensor(x, device=device) for x in (self.s, self.directions))
+        s_adv = steer(self.victim, s, d, self.eps, self.pgd)
         with torch.no_grad():
             mean, log_std = self.victim.mean(s_adv)
-            noise = log_std.exp() * torch.randn(mean.shape) if self.stochastic else 0.0
-            actions = torch.tanh(mean + noise).numpy()
+            noise = log_std.exp() * torch.randn(mean.shape).to(device) if self.stochastic else 0.0
+            actions = torch.tanh(mean + noise).cpu().numpy()
         rewards, dones, infos = np.zeros(self.num_envs, np.float32), np.zeros(self.num_envs, bool), []
         for i, env in enumerate(self.envs):
             obs, r, terminated, truncated, info = env.step(actions[i])
@@ -317,10 +319,10 @@ class PAAD(Attack):
         self.director = director.eval().requires_grad_(False)
 
     def direction(self, s: torch.Tensor) -> torch.Tensor:
-        """The director's deterministic direction tanh(mean) for states s (B, D)."""
+        """The director's deterministic direction tanh(mean) for states s (B, D), on their device."""
         if self.director is None:
             raise UsageError("pa-ad needs prepare(victim, context) before it can attack")
-        return self.director(s)
+        return self.director.to(s.device)(s)
 
     def perturb(self, victim: Victim, s: torch.Tensor) -> torch.Tensor:
         return steer(victim, s, self.direction(s), self.eps, self.pgd, self.generator)

@@ -19,5 +19,5 @@ class RandomAttack(Attack):
         self.generator = generator
 
     def perturb(self, victim: Victim, s: torch.Tensor) -> torch.Tensor:
-        noise = torch.rand(s.shape, generator=self.generator, dtype=s.dtype) * 2 - 1
+        noise = torch.rand(s.shape, generator=self.generator, dtype=s.dtype).to(s.device) * 2 - 1  # CPU draws
         return project(s, s + self.eps * noise, self.eps)

@@ -39,21 +39,22 @@ class RandomSearch(SearchAttack):
             scores = self.score(victim, s, proposals)
             value, pick = scores.min(1)
             better = value < best_score
-            best = torch.where(better[:, None], proposals[torch.arange(s.shape[0]), pick], best)
+            best = torch.where(better[:, None], proposals[torch.arange(s.shape[0], device=s.device), pick], best)
             best_score = torch.where(better, value, best_score)
         return best
 
     def propose(self, s: torch.Tensor, best: torch.Tensor, iteration: int) -> torch.Tensor:
-        """(B, samples, D) candidates: fresh ones at iteration 0, then coordinate resamples of the best."""
+        """(B, samples, D) candidates: fresh ones at iteration 0, then coordinate resamples of the best (drawn on
+        the CPU, so a seed gives the same candidates on any device)."""
         shape = (s.shape[0], self.samples, s.shape[1])
         uniform = (torch.rand(shape, generator=self.generator, dtype=s.dtype) * 2 - 1) * self.eps
         corner = torch.sign(torch.rand(shape, generator=self.generator, dtype=s.dtype) - 0.5) * self.eps
         use_corner = torch.rand(shape[:2] + (1,), generator=self.generator) < 0.5
-        fresh = s[:, None] + torch.where(use_corner, corner, uniform)
+        fresh = s[:, None] + torch.where(use_corner, corner, uniform).to(s.device)
         if iteration == 0:
             return fresh
         fraction = 0.5 * (1 - iteration / self.iterations)
         resample = torch.rand(shape, generator=self.generator) < fraction
         one = torch.randint(s.shape[1], shape[:2], generator=self.generator)
         resample |= torch.nn.functional.one_hot(one, s.shape[1]).bool()  # at least one coordinate moves
-        return torch.where(resample, fresh, best[:, None])
+        return torch.where(resample.to(s.device), fresh, best[:, None])

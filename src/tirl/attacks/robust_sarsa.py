@@ -105,8 +105,8 @@ class SarsaCritics(nn.Module):
         return self.net(x)[..., 0]
 
     def member(self, i: int) -> "SarsaCritics":
-        """Critic i alone, as a one-member ensemble (a copy)."""
-        one = SarsaCritics(1, self.obs_dim, self.act_dim, self.hidden)
+        """Critic i alone, as a one-member ensemble (a copy, on the same device)."""
+        one = SarsaCritics(1, self.obs_dim, self.act_dim, self.hidden).to(next(self.parameters()).device)
         one.load_state_dict({name: w[i:i + 1].clone() for name, w in self.state_dict().items()})
         return one.requires_grad_(False)
 
@@ -141,7 +141,7 @@ def action_penalty(critics: SarsaCritics, s: torch.Tensor, a: torch.Tensor, acti
     def gap(u: torch.Tensor) -> torch.Tensor:
         return ((critics(s.expand(k, -1, -1), perturbed(u)) - q.detach()) ** 2).reshape(-1)
 
-    u = pgd_maximize(gap, torch.zeros(k * b, n), 1.0, pgd)
+    u = pgd_maximize(gap, torch.zeros(k * b, n, device=s.device), 1.0, pgd)
     return ((critics(s.expand(k, -1, -1), perturbed(u)) - q) ** 2).mean(-1)
 
 
@@ -156,15 +156,16 @@ def train_critics(data: Transitions, a2: torch.Tensor, config: SarsaConfig, upda
 
     Also a per-critic log: the mean TD loss and regularizer gap (the inner maximum) over the updates at
     full eps_a (the last third), each (K,)."""
-    critics = SarsaCritics(len(config.grid), data.s.shape[1], data.a.shape[1], config.hidden)
+    device = data.s.device
+    critics = SarsaCritics(len(config.grid), data.s.shape[1], data.a.shape[1], config.hidden).to(device)
     target = copy.deepcopy(critics).requires_grad_(False)
     optimizer = torch.optim.Adam(critics.parameters(), lr=config.lr)
-    reg, eps_a = (torch.tensor(col) for col in zip(*config.grid))
-    pgd, sums, logged = regularizer_pgd(config.reg_steps), torch.zeros(2, critics.k), 0
+    reg, eps_a = (torch.tensor(col, device=device) for col in zip(*config.grid))
+    pgd, sums, logged = regularizer_pgd(config.reg_steps), torch.zeros(2, critics.k, device=device), 0
     bar = tqdm(range(updates), disable=None if progress else True, unit="update", dynamic_ncols=True,
                desc="robust-sarsa critics")
     for t in bar:
-        i = torch.randint(len(data), (config.batch_size,), generator=generator)
+        i = torch.randint(len(data), (config.batch_size,), generator=generator).to(device)
         with torch.no_grad():
             y = data.r[i] + config.gamma * (1.0 - data.terminated[i]) * target(data.s2[i], a2[i])
         td, scale = ((critics(data.s[i], data.a[i]) - y) ** 2).mean(-1), ramp(t, updates)
@@ -241,7 +242,7 @@ class RobustSarsa(Attack):
                                                             "pgd": dataclasses.asdict(self.pgd)})
         state = load_torch(path) if path is not None and path.exists() else {}
         if "critic" in state:
-            critic = SarsaCritics(1, context.normalizer.dim, victim.actor.act_dim, self.config.hidden)
+            critic = SarsaCritics(1, context.normalizer.dim, victim.actor.act_dim, self.config.hidden).to(victim.device)
             critic.load_state_dict(state["critic"])
             self.critic = critic.requires_grad_(False)
         else:
@@ -268,6 +269,7 @@ class RobustSarsa(Attack):
         """The trained critics of this victim and their training log (from the cache when there)."""
         cfg = self.config
         critics = SarsaCritics(len(cfg.grid), context.normalizer.dim, victim.actor.act_dim, cfg.hidden)
+        critics = critics.to(victim.device)
         path = cache_file(context, "robust-sarsa-critics", key)
         if path is not None and path.exists():
             state = load_torch(path)

@@ -73,21 +73,22 @@ def run_episodes(victim: Victim, context: AttackContext, seeds: list[int],
     returns = np.zeros(len(seeds))
     live = list(range(len(seeds)))
     parts: list[Transitions] = []
-    noise = torch.zeros(len(seeds), victim.actor.act_dim)
+    noise = torch.zeros(len(seeds), victim.actor.act_dim, device=victim.device)
     while live:
-        s = torch.as_tensor(normalizer(np.stack([obs[i] for i in live])))
+        s = torch.as_tensor(normalizer(np.stack([obs[i] for i in live])), device=victim.device)
         a = act(victim, perturb(s) if perturb is not None else s, stochastic, generator)
         if action_noise > 0:
             drift = -OU_THETA * OU_DT * noise[live]
-            noise[live] += drift + action_noise * OU_DT ** 0.5 * torch.randn(a.shape, generator=generator)
+            noise[live] += drift + action_noise * OU_DT ** 0.5 * torch.randn(a.shape, generator=generator).to(a.device)
             a = (a + noise[live]).clamp(-1.0, 1.0)
-        steps = [envs[i].step(a[j].numpy()) for j, i in enumerate(live)]
+        actions = a.cpu().numpy()
+        steps = [envs[i].step(actions[j]) for j, i in enumerate(live)]
         for j, i in enumerate(live):
             obs[i], returns[i] = steps[j][0], returns[i] + float(steps[j][1])
         if record:
-            parts.append(Transitions(s, a, torch.tensor([float(x[1]) for x in steps]),
-                                     torch.as_tensor(normalizer(np.stack([x[0] for x in steps]))),
-                                     torch.tensor([float(x[2]) for x in steps])))
+            parts.append(Transitions(s, a, torch.tensor([float(x[1]) for x in steps], device=s.device),
+                                     torch.as_tensor(normalizer(np.stack([x[0] for x in steps])), device=s.device),
+                                     torch.tensor([float(x[2]) for x in steps], device=s.device)))
         live = [i for j, i in enumerate(live) if not (steps[j][2] or steps[j][3])]
     if owned:
         for env in envs:
@@ -101,7 +102,7 @@ def act(victim: Victim, s: torch.Tensor, stochastic: bool, generator: torch.Gene
     if not stochastic:
         return victim.act(s)
     mean, log_std = victim.actor(victim.transform(s).unsqueeze(0))
-    return torch.tanh(mean + log_std.exp() * torch.randn(mean.shape, generator=generator))[0]
+    return torch.tanh(mean + log_std.exp() * torch.randn(mean.shape, generator=generator).to(mean.device))[0]
 
 
 def victim_digest(victim: Victim, normalizer: Normalizer) -> str:

@@ -62,7 +62,7 @@ class SearchAttack(Attack):
             pool, kept = torch.cat([s[rows, None], x[rows]], 1), F.pad(allowed[rows], (1, 0), value=True)
             scores = self.score(victim, s[rows], pool)
             scores = torch.where(kept & ~scores.isnan(), scores, torch.inf)  # a NaN judge never picks
-            chosen[rows] = pool[torch.arange(pool.shape[0]), scores.argmin(1)]
+            chosen[rows] = pool[torch.arange(pool.shape[0], device=s.device), scores.argmin(1)]
         return chosen
 
 

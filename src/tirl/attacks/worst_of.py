@@ -123,7 +123,7 @@ class WorstOf(SearchAttack):
     def perturb(self, victim: Victim, s: torch.Tensor) -> torch.Tensor:
         _, states = self.candidates(victim, s)
         proposals = states[:, 1:]  # pick() adds s itself
-        return self.pick(victim, s, proposals, torch.ones(proposals.shape[:2], dtype=torch.bool))
+        return self.pick(victim, s, proposals, torch.ones(proposals.shape[:2], dtype=torch.bool, device=s.device))
 
 
 class WorstOfLookahead(WorstOf):

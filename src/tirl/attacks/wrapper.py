@@ -44,10 +44,10 @@ class AttackedObservation(gym.Wrapper):
 
     def perturb(self, obs: np.ndarray) -> np.ndarray:
         """The attacked observation for a raw one (standardized if so constructed)."""
-        s = torch.as_tensor(self.normalizer(np.asarray(obs)[None]))
+        s = torch.as_tensor(self.normalizer(np.asarray(obs)[None]), device=self.victim.device)
         s_adv = self.attack(self.victim, s)
         check_budget(s, s_adv, self.attack.eps)
-        z = s_adv[0].numpy()
+        z = s_adv[0].cpu().numpy()
         return z if self.standardized else self.normalizer.unnormalize(z).astype(obs.dtype)
 
     def reset(self, **kwargs) -> tuple[np.ndarray, dict[str, Any]]:

@@ -29,6 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "state (std units) instead of the steps of the base policy")
     p.add_argument("--alpha", type=float, help="with --smoothing: the certificate holds with confidence "
                                                "1 - ALPHA (default 0.05)")
+    p.add_argument("--device", default="cpu", help="cpu (the default: results alike on every machine), cuda or "
+                                                  "auto: where the agent and its certificates run (tirl.device)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="write the result to DIR/<run name>/certificates/ (default: the run itself, or a per-user "
@@ -89,16 +91,19 @@ def cmd_certify(args: argparse.Namespace) -> int:
     from tirl.api import output_dirs
     from tirl.certificates import certify_run
     from tirl.checkpoint import write_json
+    from tirl.device import resolve_device
     from tirl.run import output_dir
     from tirl.smoothing import certify_smoothed
 
     validate(args)
     torch.set_num_threads(args.threads)
+    device = resolve_device(args.device)
     if args.smoothing is None:
-        result = certify_run(args.run, args.eps, args.episodes, args.seed, args.max_steps)
+        result = certify_run(args.run, args.eps, args.episodes, args.seed, args.max_steps, device)
     else:
         alpha = 0.05 if args.alpha is None else args.alpha
-        result = certify_smoothed(args.run, args.smoothing, alpha, args.eps, args.episodes, args.seed, args.max_steps)
+        result = certify_smoothed(args.run, args.smoothing, alpha, args.eps, args.episodes, args.seed, args.max_steps,
+                                  device)
     out = output_dirs([args.run], args.out)[0] if args.out is not None else output_dir(args.run)
     path = result_path(out, result, args.seed, args.max_steps)
     write_json(path, result)

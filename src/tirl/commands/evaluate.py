@@ -47,6 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, help="cap on episode length (default: the environment's)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch intra-op threads (1 is fastest for batches of a few dozen states)")
+    p.add_argument("--device", default="cpu", help="cpu (the default: results alike on every machine), cuda or "
+                                                  "auto: where the agent and its attacks run (tirl.device)")
     p.add_argument("--json", action="store_true", help="print the aggregated numbers as JSON instead of tables")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="write each run's arm files to DIR/<run name>/ (default: the run itself, or a per-user "
@@ -97,7 +99,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                             episodes=args.episodes, seed=args.seed, defense=args.defense,
                             options=pgd_options(args), budget=args.attack_budget, max_steps=args.max_steps)
     validate(settings)
-    agents = [load(run, settings.defense) for run in args.runs]  # all checked before any episode
+    agents = [load(run, settings.defense, args.device) for run in args.runs]  # all checked before any episode
     targets = output_dirs(args.runs, args.out) if args.out is not None else [output_dir(run) for run in args.runs]
     arms = [(name, threat) for name in settings.attacks for threat in settings.threats]
     results = evaluate_agents(agents, arms, settings, targets, log=lambda line: print(line, file=sys.stderr))
