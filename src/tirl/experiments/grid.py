@@ -116,7 +116,6 @@ class TrainGroup:
     members: tuple[TrainJob, ...]
     threads: int = 1
     deps: tuple[str, ...] = ()
-    device: str = "auto"
 
     @property
     def hash(self) -> str:
@@ -692,7 +691,7 @@ def group_of(job: TrainJob, todo: dict[str, Any]) -> TrainGroup | TrainJob:
                if isinstance(j, TrainJob) and j.ensemble and key is not None and ensemble_key(j) == key]
     for j in members or [job]:
         del todo[j.hash]
-    return TrainGroup(tuple(members), job.threads, device=job.device) if len(members) > 1 else job
+    return TrainGroup(tuple(members), job.threads) if len(members) > 1 else job
 
 
 def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:

@@ -79,14 +79,14 @@ def run_job(job: TrainJob | TrainGroup | DenoiserJob | EvalJob | CertifyJob, db:
     return DONE, f" ({time.perf_counter() - t0:.1f} s)"
 
 
-def trainer_for(job: TrainJob, device: str):
-    """The job's run on device (tirl.device), resumed from its checkpoint or started."""
+def trainer_for(job: TrainJob):
+    """The job's run on its device (tirl.device), resumed from its checkpoint or started."""
     from tirl import train as training
     from tirl.device import resolve_device
     from tirl.errors import UsageError
     from tirl.run import RunDir, TrainConfig
 
-    path, where = Path(job.run_dir), resolve_device(device)
+    path, where = Path(job.run_dir), resolve_device(job.device)
     if RunDir(path).exists():
         if config_digest(RunDir(path).config().to_json()) != job.hash:
             raise UsageError(f"{path} holds a run with another config than this grid cell")
@@ -104,7 +104,7 @@ def run_facts(trainer, summary: dict[str, Any], started: int) -> dict[str, Any]:
 
 def train(job: TrainJob) -> dict[str, Any]:
     """Train (or resume) the run; its facts for the runs table."""
-    trainer = trainer_for(job, job.device)
+    trainer = trainer_for(job)
     started = trainer.step
     return run_facts(trainer, trainer.train(), started)
 
@@ -127,7 +127,7 @@ def run_group(group: TrainGroup, db: str) -> tuple[str, str]:
         for j in claimed:
             beats.enter_context(Heartbeat(store, "runs", j.hash, owner))
         try:
-            trainers = [trainer_for(j, group.device) for j in claimed]
+            trainers = [trainer_for(j) for j in claimed]
             started = [t.step for t in trainers]
             if len(trainers) > 1 and len(set(started)) == 1:
                 summaries = SeedEnsemble(trainers).train()
