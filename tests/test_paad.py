@@ -13,6 +13,8 @@ from tirl.attacks import paad
 from tirl.attacks.paad import PAAD, DirectorVecEnv, steer
 from tirl.attacks.pgd import PGDConfig
 from tirl.attacks.rollout import run_episodes
+from tirl.checkpoint import load_torch
+from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 from tirl.transforms import BDR, Identity, Transform
 
@@ -119,7 +121,13 @@ def test_second_prepare_loads_the_cache_weights_only(prepared, pendulum, weights
         assert torch.equal(a, b)
     s = torch.randn(8, context.normalizer.dim)
     assert torch.equal(attack.direction(s), again.direction(s))
-    assert len(list(context.cache_dir.glob("pa-ad-*.pt"))) == 1
+    assert list(context.cache_dir.glob("pa-ad-*.pt")) == again.cache_files(victim, context)  # what an export keeps
+    [cached] = again.cache_files(victim, context)
+    slim = PAAD(EPS, seed=0, **SHORT)  # as an export ships it: the same directions without PPO's value function
+    slim.use(paad.without_value_function(load_torch(cached)["director"]), context.normalizer.dim, victim.actor.act_dim)
+    assert torch.equal(slim.direction(s), attack.direction(s))
+    with pytest.raises(UsageError, match="not a pa-ad director state"):
+        slim.use({"obs_mean": torch.zeros(context.normalizer.dim)}, context.normalizer.dim, victim.actor.act_dim)
     other = PAAD(EPS / 2, seed=0, **SHORT)  # another key misses the cache: the patched training runs and raises
     with pytest.raises(AssertionError, match="must not be retrained"):
         other.prepare(victim, context)

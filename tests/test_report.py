@@ -361,6 +361,26 @@ def test_a_learned_attack_below_its_full_budget_is_a_column_naming_its_budget(tm
     assert "budget=" not in text
 
 
+def test_worst_of_all_keeps_a_seeds_learned_attack_run_at_another_budget_than_its_rows_others(tmp_path):
+    """One SAC seed also has Robust Sarsa at a quarter budget, white-box, doing far more harm: the row's seeds share
+    the attack (at some budget), so that seed's Worst of all pairs over it and the row's mean falls by its share."""
+    store = Store(fixed_database(tmp_path))
+
+    def sac_worst_of_all() -> float:
+        summary = render(load_results(store, ["Hopper-v5"]), "md").split("## Results")[0]  # its heading names budgets
+        [row] = [line.strip("|").split("|") for line in summary.splitlines() if line.startswith("| SAC | 5 |")]
+        return float(row[6].split(" ± ")[0])
+
+    sac = {r["seed"]: r["hash"] for r in store.runs() if (r["env"], r["defense"]) == ("Hopper-v5", "none")}
+    for run in sac.values():  # every seed: Robust Sarsa at its full budget
+        store_cell(store, run, "robust-sarsa", "white", 0.075, [2000.0, 2000.0])
+    before, seed0 = sac_worst_of_all(), sac[0]
+    full = {c["attack"]: c for c in store.evaluations() if c["run"] == seed0 and c["threat"] == "white"}
+    own = np.mean([min(c["returns"][i] for c in full.values()) for i in range(2)])  # its paired worst before
+    store_cell(store, seed0, "robust-sarsa", "white", 0.075, [1.0, 1.0], QUARTER)
+    assert own > 100 and sac_worst_of_all() == pytest.approx(before - (own - 1) / 5, abs=1)
+
+
 def test_summary_gives_one_line_per_method_with_its_verdict_against_sac(tmp_path, capsys):
     db = fixed_database(tmp_path)
     assert main(["report", "--db", str(db), "--summary"]) == 0

@@ -157,6 +157,7 @@ def test_second_prepare_loads_the_cache_weights_only(prepared, pendulum, weights
         assert torch.equal(a, b)
     assert len(list(context.cache_dir.glob("robust-sarsa-critics-*.pt"))) == 1
     (choice_file,) = context.cache_dir.glob("robust-sarsa-choice-*.pt")
+    assert again.cache_files(victim, context) == [choice_file]  # an export keeps the choice, not the ensemble
     choice_file.unlink()  # the critics cache alone: trained critics are loaded, the selection is rerun
     third = RobustSarsa(EPS, seed=0, **SMALL)
     third.prepare(victim, context)

@@ -268,6 +268,11 @@ def resolve(run: Path, name: str) -> Path:
     return path if path.is_absolute() else Path(run) / path
 
 
+def fitted(run: Path) -> list[str]:
+    """The denoiser defenses ('aed', 'vaed') a run has fitted, in that order."""
+    return [name for name in DEFENSE_KIND if resolve(run, name).exists()]
+
+
 def load_denoiser(run_path: Path, name: str) -> Denoiser:
     """The test-time T_d of a run ('aed', 'vaed' or a denoiser file), in eval mode, weights frozen."""
     path = resolve(Path(run_path), name)

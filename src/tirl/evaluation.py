@@ -362,7 +362,7 @@ def evaluate_run(run: Path, settings: EvalSettings, loaded: Loaded | None = None
     run = Path(run)
     loaded = loaded if loaded is not None else load_run(run, settings.defense)
     config = loaded[2]
-    eps = settings.eps if settings.eps is not None else preset(config.env_id).attack_eps
+    eps = attack_eps(settings, config.env_id)
     with Subject.open(run, loaded, settings.episodes, settings.seed) as subject:
         natural = subject.natural(settings.max_steps)
         save_arm(run, natural, settings, log)
@@ -370,6 +370,30 @@ def evaluate_run(run: Path, settings: EvalSettings, loaded: Loaded | None = None
                 for name in settings.attacks for threat in settings.threats]
     return RunEvaluation(str(run), config.env_id, method_name(config, settings.defense),
                          group_key(config, settings.defense), natural, arms)
+
+
+def attack_eps(settings: EvalSettings, env_id: str) -> float:
+    """The settings' eps, or the environment preset's attack eps."""
+    return settings.eps if settings.eps is not None else preset(env_id).attack_eps
+
+
+def attack_context(subject: Subject, settings: EvalSettings) -> AttackContext:
+    """What an attack learns against: the subject's environment and normalizer, the run's attacker cache
+    (RUN/attackers), and the settings' seed and learned-attack budget."""
+    return AttackContext(subject.env_id, subject.normalizer, cache_dir=subject.run / "attackers", seed=settings.seed,
+                         budget=settings.budget, action_range=subject.action_range)
+
+
+def attacker_files(run: Path, settings: EvalSettings) -> list[Path]:
+    """The cached attacker files evaluate_run(run, settings) loads (trained there if missing): every attack x
+    threat arm's `Attack.cache_files`."""
+    loaded = load_run(Path(run), settings.defense)
+    eps = attack_eps(settings, loaded[2].env_id)
+    with Subject.open(Path(run), loaded, 1, settings.seed) as subject:
+        context = attack_context(subject, settings)
+        return [path for name in settings.attacks for threat in settings.threats
+                for path in make_attack(name, eps, **attack_options(name, settings.options, settings.seed))
+                .cache_files(subject.victim(threat), context)]
 
 
 def attacked_arm(subject: Subject, name: str, threat: str, eps: float, settings: EvalSettings,
@@ -380,8 +404,7 @@ def attacked_arm(subject: Subject, name: str, threat: str, eps: float, settings:
     check_threat(name, threat)
     options = attack_options(name, settings.options, settings.seed)
     attack = make_attack(name, eps, **options)
-    attack.prepare(victim, AttackContext(subject.env_id, subject.normalizer, cache_dir=subject.run / "attackers",
-                                         seed=settings.seed, budget=settings.budget, action_range=subject.action_range))
+    attack.prepare(victim, attack_context(subject, settings))
     arm = run_arm(victim, attack, subject.envs, subject.normalizer, subject.seeds, settings.max_steps)
     arm.attack, arm.options = name, {k: v for k, v in options.items() if k != "seed"}
     if name in LEARNED_ATTACKS and settings.budget != 1.0:

@@ -279,8 +279,12 @@ def restore(agent: SAC, normalizer: Normalizer, state: dict[str, Any], config: T
     """Load weights, checking they belong to this environment and defense."""
     if "normalizer" not in state:
         raise UsageError("checkpoint has no normalizer statistics")
+    model = state["model"]
+    if not any(k.startswith("critic_target.") for k in model):  # an export (tirl.export): training only reads them
+        model = {**model, **{f"critic_target.{k.removeprefix('critic.')}": v for k, v in model.items()
+                             if k.startswith("critic.")}}
     try:
-        agent.load_state_dict(state["model"])
+        agent.load_state_dict(model)
         if "optimizer" in state:
             agent.optimizer.load_state_dict(state["optimizer"])
     except (RuntimeError, KeyError, ValueError) as e:

@@ -132,6 +132,11 @@ class Attack:
     def prepare(self, victim: Victim, context: AttackContext) -> None:
         """Train or load what the attack learns about this victim (no-op for optimisation attacks)."""
 
+    def cache_files(self, victim: Victim, context: AttackContext) -> list[Path]:
+        """The files in context's cache that prepare loads for this victim (a learned attack's trained parts),
+        whether or not they exist yet: what an export must carry so that nothing is retrained."""
+        return []
+
     def reset(self, n_envs: int) -> None:
         """Called at the start of an evaluation with the number of parallel episodes (stateful attacks)."""
 

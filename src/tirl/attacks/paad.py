@@ -34,6 +34,7 @@ import dataclasses
 import os
 import random
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Iterator
 
 import gymnasium as gym
@@ -244,6 +245,14 @@ def train_director(victim: Victim, context: AttackContext, eps: float, pgd: PGDC
                           "obs_rms": running_stats(env.obs_rms), "ret_rms": running_stats(env.ret_rms)})
 
 
+VALUE_FUNCTION = ("policy.mlp_extractor.value_net.", "policy.value_net.")  # read by PPO's training only
+
+
+def without_value_function(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A director's state_dict as attacking needs it: its PPO value function (half the weights) left out."""
+    return {k: v for k, v in state.items() if not k.startswith(VALUE_FUNCTION)}
+
+
 def director_state(learner: dict[str, Any]) -> dict[str, torch.Tensor]:
     """The Director's state_dict in a learner: the policy weights and the observation statistics."""
     return {**{f"policy.{k}": v for k, v in learner["policy"].items()},
@@ -291,18 +300,26 @@ class PAAD(Attack):
 
     def prepare(self, victim: Victim, context: AttackContext) -> None:
         """Train the director for this victim, eps and threat model, or load it from the cache."""
-        steps = self.training_steps(context)
-        key = {"victim": victim_digest(victim, context.normalizer), "env": context.env_id, "seed": context.seed,
-               "eps": self.eps, "threat": victim.threat, "steps": steps, "pgd": dataclasses.asdict(self.pgd),
-               "config": dataclasses.asdict(self.config)}
-        path = cache_file(context, "pa-ad", key)
+        path = self._director_file(victim, context)
         if path is not None and path.exists():
             state = load_torch(path)["director"]
         else:
-            state = director_state(train_director(victim, context, self.eps, self.pgd, self.config, steps))
+            state = director_state(train_director(victim, context, self.eps, self.pgd, self.config,
+                                                  self.training_steps(context)))
             if path is not None:
                 save_torch(path, {"director": state})
         self.use(state, context.normalizer.dim, victim.actor.act_dim)
+
+    def cache_files(self, victim: Victim, context: AttackContext) -> list[Path]:
+        path = self._director_file(victim, context)
+        return [] if path is None else [path]
+
+    def _director_file(self, victim: Victim, context: AttackContext) -> Path | None:
+        """Where the director for this victim, eps, threat model and budget is cached (None: caching off)."""
+        key = {"victim": victim_digest(victim, context.normalizer), "env": context.env_id, "seed": context.seed,
+               "eps": self.eps, "threat": victim.threat, "steps": self.training_steps(context),
+               "pgd": dataclasses.asdict(self.pgd), "config": dataclasses.asdict(self.config)}
+        return cache_file(context, "pa-ad", key)
 
     def learn(self, victim: Victim, context: AttackContext, warm: dict[str, Any] | None = None) -> dict[str, Any]:
         """Train the director without the cache, continuing warm (an earlier learn's result, PA-ATLA's warm
@@ -315,7 +332,9 @@ class PAAD(Attack):
     def use(self, state: dict[str, torch.Tensor], obs_dim: int, act_dim: int) -> None:
         """Attack with a trained director's state_dict (from prepare, a cache, or a PA-ATLA checkpoint)."""
         director = Director(obs_dim, act_dim, self.config)
-        director.load_state_dict(state)
+        missing, unexpected = director.load_state_dict(state, strict=False)
+        if unexpected or not all(k.startswith(VALUE_FUNCTION) for k in missing):
+            raise UsageError(f"not a pa-ad director state (missing {missing[:3]}, unexpected {unexpected[:3]})")
         self.director = director.eval().requires_grad_(False)
 
     def direction(self, s: torch.Tensor) -> torch.Tensor:

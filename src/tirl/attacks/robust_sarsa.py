@@ -40,6 +40,7 @@ import copy
 import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -238,8 +239,7 @@ class RobustSarsa(Attack):
         The choice file holds the chosen critic itself, so a victim prepared once needs only that
         file (the shipped demo agents carry no full critic ensembles)."""
         key = self._critics_key(victim, context)
-        path = cache_file(context, "robust-sarsa-choice", {**key, "eps": self.eps, "threat": victim.threat,
-                                                            "pgd": dataclasses.asdict(self.pgd)})
+        path = self._choice_file(victim, context, key)
         state = load_torch(path) if path is not None and path.exists() else {}
         if "critic" in state:
             critic = SarsaCritics(1, context.normalizer.dim, victim.actor.act_dim, self.config.hidden).to(victim.device)
@@ -255,6 +255,16 @@ class RobustSarsa(Attack):
         index = int(state["index"])
         self.selection = {"index": index, "grid": self.config.grid[index], "returns": state["returns"].tolist(),
                           "td": state["td"].tolist(), "gap": state["gap"].tolist()}
+
+    def cache_files(self, victim: Victim, context: AttackContext) -> list[Path]:
+        """The choice file (it holds the chosen critic; the full ensemble is only for training)."""
+        path = self._choice_file(victim, context, self._critics_key(victim, context))
+        return [] if path is None else [path]
+
+    def _choice_file(self, victim: Victim, context: AttackContext, key: dict[str, Any]) -> Path | None:
+        """Where the critic chosen for this eps and threat model is cached (None: caching off)."""
+        return cache_file(context, "robust-sarsa-choice", {**key, "eps": self.eps, "threat": victim.threat,
+                                                            "pgd": dataclasses.asdict(self.pgd)})
 
     def _critics_key(self, victim: Victim, context: AttackContext) -> dict[str, Any]:
         """What the critics depend on: the victim, env, seed and training budget and settings."""

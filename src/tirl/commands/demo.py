@@ -1,12 +1,12 @@
 """`tirl demo`: the main job — the shipped agents of InvertedPendulum-v5 and Hopper-v5 under all five attacks.
 
 Copies the shipped agents (agents/<env>/<method>/, each trained by `tirl train`; the commands are in
-agents/build.sh and each agent's provenance.json) to --out, evaluates SAC, SAC-TIRL-BDR,
-SAC-TIRL-VQ and SAC-TIRL-AED under Random, Action Diff, Min Q, Robust Sarsa and PA-AD at each
-environment's paper eps, gray-box and white-box, and under worst-of (white-box only), on paired
-episodes (the RS critics and PA-AD directors ship with the agents, so nothing is trained), in one process
-per core, writes report.md and report.png to --out and prints the tables. The Hopper attackers were trained
-at a quarter of their default budget: their columns say so ("RS (budget 0.25)").
+agents/build.sh and each agent's provenance.json) to --out, evaluates SAC, SAC-TIRL-BDR, SAC-TIRL-VQ and
+SAC-TIRL-AED / -VAED (where the SAC agent ships that denoiser) under Random, Action Diff, Min Q, Robust
+Sarsa and PA-AD at each environment's paper eps, gray-box and white-box, and under worst-of (white-box
+only), on paired episodes (the RS critics and PA-AD directors ship with the agents, so nothing is trained),
+in one process per core, writes report.md and report.png to --out and prints the tables. The Hopper
+attackers were trained at a quarter of their default budget: their columns say so ("RS (budget 0.25)").
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ if TYPE_CHECKING:  # the CLI imports torch-free; evaluation loads when the comma
     from tirl.evaluation import EvalSettings, MethodSummary, RunEvaluation
 
 ENVS = ("InvertedPendulum-v5", "Hopper-v5")
-METHODS = ("sac", "bdr", "vq")  # shipped runs; SAC-TIRL-AED is the sac run with its AE denoiser
+METHODS = ("sac", "bdr", "vq")  # shipped runs; SAC-TIRL-AED / -VAED are the sac run with its denoisers
 ATTACKER_BUDGET = {"InvertedPendulum-v5": 1.0, "Hopper-v5": 0.25}  # what the shipped attackers were trained with
 # seconds one run's evaluation took in `tirl demo` on the standard machine: the longest jobs start first
 RUN_SECONDS = {"InvertedPendulum-v5": 50, "Hopper-v5": 80}
@@ -94,6 +94,7 @@ def table_columns(summaries: list[MethodSummary]) -> list[str]:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from tirl.attacks import PAPER_ATTACKS
+    from tirl.denoiser import fitted
     from tirl.evaluation import EvalSettings, aggregate
     from tirl.plots import attack_bars, files_only
     from tirl.table import summary_tables
@@ -104,12 +105,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise UsageError(f"no shipped agents for {', '.join(unknown)}; valid: {', '.join(ENVS)}")
     if args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
-    jobs, cost = [], []  # per environment: its three runs, then SAC with its AED
+    jobs, cost = [], []  # per environment: its three runs, then SAC with each denoiser shipped with it
     for env_id in envs:
         runs = {m: working_copy(args.agents, args.out, env_id, m) for m in METHODS}
         settings = EvalSettings(attacks=tuple(PAPER_ATTACKS), threats=("gray", "white"), episodes=args.episodes,
                                 budget=ATTACKER_BUDGET[env_id])
-        for job in ((list(runs.values()), settings), ([runs["sac"]], dataclasses.replace(settings, defense="aed"))):
+        denoised = [([runs["sac"]], dataclasses.replace(settings, defense=d)) for d in fitted(runs["sac"])]
+        for job in [(list(runs.values()), settings), *denoised]:
             jobs.append(job)
             cost.append(len(job[0]) * RUN_SECONDS[env_id])
     longest_first = sorted(range(len(jobs)), key=lambda i: -cost[i])  # so the workers finish close together

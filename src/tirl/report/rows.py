@@ -77,11 +77,12 @@ def full_or_best(attack: str, columns: list[str]) -> str:
 
 
 def every_attack(results: Results, per_run: dict[str, dict[str, Cell]], runs: Iterable[str]) -> dict[str, list[str]]:
-    """Run -> the attack columns every run of its row has (Worst of all pairs over these)."""
+    """Run -> its columns of the attacks every run of its row has, at whatever budgets it ran them (Worst of all
+    pairs over these): a seed whose learned attacks ran at another budget than its row's others keeps them."""
     out = {}
     for group in row_runs(results, runs).values():
-        common = set.intersection(*(set(per_run[r]) for r in group)) - {NATURAL}
-        out.update({run: sorted(common, key=column_rank) for run in group})
+        common = set.intersection(*({family(c) for c in per_run[r]} for r in group)) - {NATURAL}
+        out.update({run: sorted((c for c in per_run[run] if family(c) in common), key=column_rank) for run in group})
     return out
 
 
