@@ -16,10 +16,9 @@ from pathlib import Path
 
 from tirl.checkpoint import load_torch, save_torch, write_json
 from tirl.errors import UsageError
-from tirl.run import PROVENANCE, RunDir, TrainConfig
+from tirl.run import PROVENANCE, TARGET, RunDir, TrainConfig
 
 CARRIED = ("denoisers", "attackers")  # sub-directories evaluation reuses
-TARGET = "critic_target."  # the target critics: read by training only (tirl.run.restore rebuilds them)
 # not shipped: full RS critic ensembles (evaluation loads only the chosen critic), unfinished writes
 TRAINING_ONLY = ("robust-sarsa-critics-*", ".*.tmp")
 DEFAULTS = TrainConfig(env_id="InvertedPendulum-v5")

@@ -34,6 +34,7 @@ from tirl.transforms import is_spec, make_transform
 
 
 PROVENANCE = "provenance.json"  # written by `tirl export`: marks an exported, evaluation-only run
+TARGET = "critic_target."  # the target critics' weights: training reads them, an export leaves them out
 # TrainConfig keys added after the first runs
 LATER_FEATURES = ("atla_steps", "atla_eps", "atla_every", "atla_ramp", "precision", "action_range")
 
@@ -280,9 +281,9 @@ def restore(agent: SAC, normalizer: Normalizer, state: dict[str, Any], config: T
     if "normalizer" not in state:
         raise UsageError("checkpoint has no normalizer statistics")
     model = state["model"]
-    if not any(k.startswith("critic_target.") for k in model):  # an export (tirl.export): training only reads them
-        model = {**model, **{f"critic_target.{k.removeprefix('critic.')}": v for k, v in model.items()
-                             if k.startswith("critic.")}}
+    if not any(k.startswith(TARGET) for k in model):  # an export (tirl.export): rebuilt from the critics
+        critics = {k.removeprefix("critic."): v for k, v in model.items() if k.startswith("critic.")}
+        model = {**model, **{TARGET + k: v for k, v in critics.items()}}
     try:
         agent.load_state_dict(model)
         if "optimizer" in state:
