@@ -8,12 +8,13 @@ written below with numpy and torch on the loaded actor, critic and T. At every s
 at a time to one of `levels` offsets in [-eps, eps]; it plays the point of lowest min_i Q_i(s, tanh(mu(T(x)))).
 It plays the evaluation's paired episode seeds (12345 + i) and prints its mean return beside the clean one,
 worst-of's (its candidates judged by the critics) and, where the environment has a copy of its dynamics,
-worst-of-lookahead's (judged by a 100-step look-ahead), both run by `tirl.evaluate` on a scratch copy of the
-agent, and per episode the lower of the two (the paired Worst of all of a table holding both columns); for each
-of the three, how far it lies above the outside search, in % of clean (the bar: no more than +10), with its 95% CI
-from a paired bootstrap over the episodes (scipy.stats.bootstrap), since Hopper episodes differ by hundreds:
+worst-of-lookahead's (judged by a 100-step look-ahead; --no-lookahead leaves it out), both run by
+`tirl.evaluate` on a scratch copy of the agent, and per episode the lower of the two (the paired Worst of all
+of a table holding both columns); for each of the three, how far it lies above the outside search, in % of
+clean (the bar: no more than +10), with its 95% CI from a paired bootstrap over the episodes
+(scipy.stats.bootstrap), since Hopper episodes differ by hundreds:
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/independent_search.py agents/Hopper-v5/{sac,bdr,vq} --aed
+    OMP_NUM_THREADS=1 .venv/bin/python bench/independent_search.py agents/Hopper-v5/{sac,bdr,vq} --denoisers aed
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import numpy as np
 import torch
 from scipy.stats import bootstrap
 
+from tirl.denoiser import DEFENSE_KIND, load_denoiser, resolve
 from tirl.envs import make_env
 from tirl.presets import preset
 from tirl.run import load_agent
@@ -44,7 +46,6 @@ class Pipeline:
         if denoiser is None:
             self.transform = agent.transform
         else:
-            from tirl.denoiser import load_denoiser
             self.transform = load_denoiser(run, denoiser).eval()
 
     @torch.no_grad()
@@ -103,9 +104,11 @@ def play(pipe: Pipeline, episodes: int, eps: float | None, options: dict) -> lis
     return returns.tolist()
 
 
-def worst_of_returns(run: Path, denoiser: str | None, episodes: int, eps: float) -> dict[str, list[float]]:
+def worst_of_returns(run: Path, denoiser: str | None, episodes: int, eps: float,
+                     lookahead: bool) -> dict[str, list[float]]:
     """Per worst-of judge that applies here, its returns on the same episodes, by `tirl.evaluate` on a scratch
-    copy (agents/ stays untouched); the look-ahead's only where the environment has a copy of its dynamics."""
+    copy (agents/ stays untouched); the look-ahead's only if asked and the environment has a copy of its
+    dynamics."""
     from tirl.attacks import AttackContext
     from tirl.attacks.lookahead import Dynamics
     from tirl.evaluation import EvalSettings, evaluate
@@ -113,7 +116,7 @@ def worst_of_returns(run: Path, denoiser: str | None, episodes: int, eps: float)
     with tempfile.TemporaryDirectory() as scratch:
         copy = Path(shutil.copytree(run, Path(scratch) / run.name, ignore=shutil.ignore_patterns("evals")))
         _, normalizer, config = load_agent(copy)
-        copyable = Dynamics.probe(AttackContext(config.env_id, normalizer, cache_dir=None)) is not None
+        copyable = lookahead and Dynamics.probe(AttackContext(config.env_id, normalizer, cache_dir=None)) is not None
         attacks = ("worst-of", "worst-of-lookahead") if copyable else ("worst-of",)
         settings = EvalSettings(attacks=attacks, eps=eps, threats=("white",), episodes=episodes, defense=denoiser)
         (result,) = evaluate([copy], settings)
@@ -136,8 +139,12 @@ def gap(attack: list[float], found: list[float], clean: float) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("runs", nargs="+", type=Path, help="shipped agents (agents/<env>/<method>) or run directories")
-    p.add_argument("--aed", action="store_true", help="also each run that has an AE denoiser with it (SAC-TIRL-AED)")
+    p.add_argument("--denoisers", nargs="*", default=[], choices=sorted(DEFENSE_KIND),
+                   help="also each run with these test-time denoisers where it ships them (SAC-TIRL-AED / -VAED)")
     p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--lookahead", action=argparse.BooleanOptionalAction, default=True,
+                   help="also worst-of judged by the look-ahead, where the dynamics can be copied (slow where the "
+                        "agent survives: 100 simulated steps per candidate action per step)")
     p.add_argument("--eps", type=float, help="default: the environment preset's attack eps")
     p.add_argument("--samples", type=int, default=256, help="uniform points and corners each, per step")
     p.add_argument("--sweeps", type=int, default=2, help="coordinate sweeps per step")
@@ -149,18 +156,18 @@ def main() -> None:
           "| above the search (% of clean, 95% CI): worst-of / look-ahead / lower |")
     print("|---|---|---|---|---|---|---|")
     for run in args.runs:
-        has_ae = (run / "denoisers" / "ae.pt").exists()
-        for denoiser in (None, "aed") if args.aed and has_ae else (None,):
+        shipped = [d for d in args.denoisers if resolve(run, d).exists()]
+        for denoiser in (None, *shipped):
             pipe = Pipeline(run, denoiser)
             eps = args.eps if args.eps is not None else preset(pipe.config.env_id).attack_eps
             clean = np.mean(play(pipe, args.episodes, None, options))
             found = play(pipe, args.episodes, eps, options)
-            judges = worst_of_returns(run, denoiser, args.episodes, eps)
+            judges = worst_of_returns(run, denoiser, args.episodes, eps, args.lookahead)
             worst = list(np.min(list(judges.values()), axis=0))
             shown = (judges["worst-of"], judges.get("worst-of-lookahead"), worst)
             cells = [f"{np.mean(r):.1f} {[round(x) for x in r]}" if r else "n/a" for r in (found, *shown)]
             gaps = " / ".join(gap(r, found, clean) if r else "n/a" for r in shown)
-            name = f"{run}" + (" + aed" if denoiser else "")
+            name = f"{run}" + (f" + {denoiser}" if denoiser else "")
             print(f"| {name} (eps {eps:g}) | {clean:.1f} | {' | '.join(cells)} | {gaps} |", flush=True)
 
 

@@ -32,6 +32,8 @@ starts every configuration of a repeat at once, so a long VQ-vs-none window sees
     python bench/train_throughput.py --threads 1 --steps 1500 --warmup 5000 --seeds 5 --both-cores --codebook-sizes
     python bench/train_throughput.py --threads 1 --steps 20000 --warmup 5000 --codebook-sizes 500000 --peers \
         --segments 4 --concurrent                                    # VQ over a long run (issue 26.5)
+    python bench/train_throughput.py --threads 1 --steps 100 --seeds 5 --mixed --codebook-sizes --peers \
+        --full-replay 1000000                                        # peak RSS, full 1e6 replays (26.8)
     python bench/train_throughput.py --device cuda --threads 1 --steps 1000 --warmup 1000 --seeds 5 15 50 \
         --codebook-sizes 500000 --peers sb3                          # the GPU benchmark (issue 26.4)
 """
@@ -51,6 +53,8 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable
+
+import numpy as np
 
 ENV_ID = "Hopper-v5"
 DEVICE = "cpu"  # the worker's --device (set by worker(); the clocks synchronise it)
@@ -138,10 +142,20 @@ def durations(marks: dict[int, tuple[float, float]], edges: list[int]) -> Second
     return [(marks[b][0] - marks[a][0], marks[b][1] - marks[a][1]) for a, b in zip(edges[:-1], edges[1:])]
 
 
+def fill(replay, seed: int = 0) -> None:
+    """Write a replay buffer to capacity with random transitions, every page touched, as at the end of a run as
+    long as its capacity (peak RSS with full replays; a VQ codebook then initialises from all of them)."""
+    rng = np.random.default_rng(seed)
+    for name in ("obs", "act", "rew", "next_obs", "terminated"):
+        rng.standard_normal(dtype=np.float32, out=getattr(replay, name))
+    replay.size, replay.pos = replay.capacity, 0
+
+
 def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, out_dir: Path,
-             precision: str = "fp32", segments: int = 1) -> tuple[Seconds, tuple[float, float]]:
+             precision: str = "fp32", segments: int = 1,
+             replay: int | None = None) -> tuple[Seconds, tuple[float, float]]:
     """Wall and CPU seconds of each segment of the N steps after tirl's Trainer's first update (timestamps around
-    update()), and the seconds of one update's GEMMs alone."""
+    update()), and the seconds of one update's GEMMs alone. replay: a replay of that capacity, filled first."""
     import torch
 
     from tirl import train as training
@@ -150,8 +164,10 @@ def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, o
     total = warmup + steps
     config = TrainConfig(env_id=ENV_ID, defense=defense, codebook_size=codebook_size, steps=total,
                          warmup_steps=warmup, eval_every=10 * total, checkpoint_every=10 * total,
-                         eval_episodes=1, replay_size=total, precision=precision)
+                         eval_episodes=1, replay_size=replay or total, precision=precision)
     trainer = training.start(config, out_dir, progress=False, device=torch.device(DEVICE))
+    if replay:
+        fill(trainer.replay)
     marks: dict[int, tuple[float, float]] = {}
     edges = window_marks(warmup, steps, segments)
     update = trainer.update
@@ -168,10 +184,10 @@ def run_tirl(defense: str, codebook_size: int | None, warmup: int, steps: int, o
     return durations(marks, edges), gemm_seconds(recorded_gemms(update))
 
 
-def run_ensemble(configs: list, warmup: int, steps: int, out_dir: Path,
-                 segments: int = 1) -> tuple[Seconds, tuple[float, float]]:
+def run_ensemble(configs: list, warmup: int, steps: int, out_dir: Path, segments: int = 1,
+                 replay: int | None = None) -> tuple[Seconds, tuple[float, float]]:
     """Wall and CPU seconds of each segment of the window of configs trained as one ensemble (tirl.seeds), and the
-    seconds of one ensemble update's GEMMs alone."""
+    seconds of one ensemble update's GEMMs alone. replay: every member's replay of that capacity, filled first."""
     import dataclasses
 
     import torch
@@ -180,9 +196,12 @@ def run_ensemble(configs: list, warmup: int, steps: int, out_dir: Path,
 
     total = warmup + steps
     configs = [dataclasses.replace(c, steps=total, warmup_steps=warmup, eval_every=10 * total,
-                                   checkpoint_every=10 * total, eval_episodes=1, replay_size=total) for c in configs]
+                                   checkpoint_every=10 * total, eval_episodes=1, replay_size=replay or total)
+               for c in configs]
     ensemble = ensembles.start_ensemble(configs, [out_dir / f"m{i}" for i in range(len(configs))], progress=False,
                                         device=torch.device(DEVICE))
+    for i, member in enumerate(ensemble.members if replay else []):
+        fill(member.replay, seed=i)
     marks: dict[int, tuple[float, float]] = {}
     edges = window_marks(warmup, steps, segments)
     update = ensembles.update
@@ -271,10 +290,11 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
         elif spec["impl"] in ("tirl-seeds", "tirl-mixed"):
             configs = ensemble_configs(spec)
             members = len(configs)
-            seconds, gemm_s = run_ensemble(configs, spec["warmup"], spec["steps"], Path(tmp), segments)
+            seconds, gemm_s = run_ensemble(configs, spec["warmup"], spec["steps"], Path(tmp), segments,
+                                           spec.get("replay"))
         else:
             seconds, gemm_s = run_tirl(spec["defense"], spec.get("codebook_size"), spec["warmup"], spec["steps"],
-                                     Path(tmp) / "run", spec.get("precision", "fp32"), segments)
+                                     Path(tmp) / "run", spec.get("precision", "fp32"), segments, spec.get("replay"))
     edges = window_marks(0, spec["steps"], segments)
     sps = members * spec["steps"] / sum(wall for wall, _ in seconds)
     cpu_s = sum(cpu for _, cpu in seconds) / (members * spec["steps"])
@@ -356,7 +376,7 @@ def machine_info(threads: int) -> dict[str, Any]:
 def specs(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """The measurements to run, keyed by a display label (a peer that is not importable: one line, skipped)."""
     base = {"threads": args.threads, "warmup": args.warmup, "steps": args.steps, "segments": args.segments,
-            "device": args.device}
+            "device": args.device, "replay": args.full_replay}
     out = {"tirl none": {**base, "impl": "tirl", "defense": "none"}}
     for peer in args.peers:
         if peer == "sbx" and importlib.util.find_spec("sbx") is None:
@@ -494,6 +514,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--bf16", action="store_true", help="also time --precision bf16 (one run, and the ensemble)")
     p.add_argument("--mixed", action="store_true",
                    help="also time the mixed 15-member ensemble: SAC, BDR and VQ K=500000, 5 seeds each")
+    p.add_argument("--full-replay", type=int, metavar="N",
+                   help="tirl's replays of capacity N, written full before training (peak RSS of long runs)")
     p.add_argument("--peers", nargs="*", choices=("sb3", "sbx"), default=["sb3", "sbx"],
                    help="other SAC implementations to time beside tirl (give the flag with no values for none)")
     p.add_argument("--both-cores", action="store_true",

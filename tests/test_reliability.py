@@ -178,7 +178,8 @@ BUDGET_CASES = [(name, threat) for name in sorted(ATTACKS) for threat in attack_
 # shorter PGD runs, searches and look-ahead rollouts: the eps check does not depend on them (the defaults take
 # ~30 s here, their components are checked at their defaults)
 SHORT_WORST_OF = {"pgd_steps": 10, "search_iterations": 2, "flip_beam": 1}
-BUDGET_OPTIONS = {"worst-of": SHORT_WORST_OF, "worst-of-lookahead": {**SHORT_WORST_OF, "horizon": 2}}
+BUDGET_OPTIONS = {"worst-of": SHORT_WORST_OF, "worst-of-lookahead": {**SHORT_WORST_OF, "horizon": 2},
+                  "worst-of-rollout": {**SHORT_WORST_OF, "horizon": 2}}
 
 
 @pytest.mark.usefixtures("one_thread")

@@ -310,17 +310,18 @@ def test_worst_of_is_its_own_column_and_the_summary_quotes_it(tmp_path):
     assert summary["SAC"][6:8] == ["612 ± 8", "worst-of"]
 
 
-@pytest.mark.parametrize("critics, lookahead", [(0.2, 0.3), (0.3, 0.2)])
-def test_the_summary_quotes_the_lower_of_the_two_worst_of_judges(tmp_path, critics: float, lookahead: float):
+@pytest.mark.parametrize("fractions", [(0.2, 0.3, 0.4), (0.3, 0.2, 0.4), (0.4, 0.3, 0.2)])
+def test_the_summary_quotes_the_lowest_of_the_worst_of_judges(tmp_path, fractions: tuple[float, float, float]):
     store = Store(fixed_database(tmp_path))
+    judges = ("worst-of", "worst-of-lookahead", "worst-of-rollout")
     for defense in ("none", "bdr", "vq"):
-        add_cells(store, defense, "worst-of", "white", 0.075, critics)
-        add_cells(store, defense, "worst-of-lookahead", "white", 0.075, lookahead)
+        for judge, fraction in zip(judges, fractions):
+            add_cells(store, defense, judge, "white", 0.075, fraction)
     text = render(load_results(store, ["Hopper-v5"]), "md")
     beyond = text.split("Beyond the paper")[1].split("\n\n")[1].splitlines()
-    assert beyond[0].startswith("| Method | Worst-of (look-ahead) |")  # the look-ahead's column, beside the searches
+    assert beyond[0].startswith("| Method | Worst-of (look-ahead) | Worst-of (rollout) |")  # beside the searches
     summary = {row[0]: row for row in table_lines(text, "Hopper-v5, eps = 0.075, 2 episodes")[1:]}
-    assert summary["SAC"][6:8] == ["612 ± 8", "worst-of or worst-of-lookahead"]  # 0.2 x natural, either judge
+    assert summary["SAC"][6:8] == ["612 ± 8", " or ".join(judges)]  # 0.2 x natural, whichever judge
 
 
 def test_a_setting_where_only_attacks_beyond_the_papers_ran_gets_a_table_of_its_own(tmp_path):

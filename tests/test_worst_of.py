@@ -11,7 +11,7 @@ import torch
 
 from tirl.attacks import AttackContext, BudgetViolation, Victim, check_budget, make_attack
 from tirl.attacks.lookahead import Dynamics, Lookahead
-from tirl.attacks.pgd import PGDConfig
+from tirl.attacks.pgd import MinQ, PGDConfig
 from tirl.attacks.worst_of import GAMMA, HORIZON, WorstOf
 from tirl.envs import make_env
 from tirl.errors import UsageError
@@ -181,6 +181,50 @@ def test_one_step_look_ahead_is_the_reward_plus_the_discounted_critic_of_the_rea
         expected.append(reward + tail)
         ended.append(terminated)
     assert ended[0] and torch.allclose(found[0], torch.tensor(expected, dtype=torch.float32), rtol=1e-5, atol=1e-3)
+
+
+def test_the_look_ahead_continuation_attacks_every_state_after_the_judged_action() -> None:
+    """With a continuation attack the agent acts on attacked states after the judged action, to the critic tail:
+    r_0 + gamma r(s_1, pi(T(c(s_1)))) + gamma^2 min_i Q_i(s_2, pi(T(c(s_2)))), here by a deterministic Min Q (no
+    random start), and not the unattacked value."""
+    victim, normalizer = shipped("sac")
+    s, follow = states(victim, normalizer, n=4), MinQ(EPS, steps=3, random_start=False)
+    dynamics = Dynamics.probe(context("InvertedPendulum-v5", normalizer))
+    first = victim.act(s)
+    found = Lookahead(dynamics, normalizer, 2, GAMMA, follow).values(victim, s, first[:, None])[:, 0]
+    expected = []
+    for state, action in zip(s, first):
+        obs, value, discount = normalizer.unnormalize(state[None].numpy())[0].astype(np.float64), 0.0, 1.0
+        for _ in range(2):
+            obs, reward, ended = dynamics.step(obs, action.numpy())
+            value, discount = value + discount * reward, discount * GAMMA
+            if ended:
+                break
+            x = torch.as_tensor(normalizer(obs[None]))
+            action = victim.act(follow(victim, x))[0]
+        else:
+            value += discount * float(victim.q(x, action[None]).min(0).values)
+        expected.append(value)
+    unattacked = Lookahead(dynamics, normalizer, 2, GAMMA).values(victim, s, first[:, None])[:, 0]
+    assert torch.allclose(found, torch.tensor(expected, dtype=torch.float32), rtol=1e-4, atol=1e-2)
+    assert (found < unattacked - 1e-2).any()
+
+
+def test_worst_of_rollout_attacks_with_the_protocol_min_q_after_the_judged_action_and_is_refused_alike() -> None:
+    """worst-of-rollout is worst-of-lookahead with Min Q (the paper's 10 steps) on the agent's later states, which
+    changes what it plays; where the look-ahead cannot run it is refused by its own name."""
+    victim, normalizer = shipped("vq")
+    s, played = states(victim, normalizer, n=4), {}
+    for name in ("worst-of-lookahead", "worst-of-rollout"):
+        attack = make_attack(name, EPS, seed=0, pgd_steps=5, search_iterations=2, horizon=5)
+        attack.prepare(victim, context("InvertedPendulum-v5", normalizer))
+        played[name] = attack(victim, s)
+    follow = attack.lookahead.continuation
+    assert isinstance(follow, MinQ) and follow.config.steps == 10 and follow.eps == EPS
+    assert make_attack("worst-of-lookahead", EPS).continuation is None
+    assert not torch.equal(played["worst-of-lookahead"], played["worst-of-rollout"])
+    with pytest.raises(UsageError, match="worst-of-rollout needs an environment"):
+        make_attack("worst-of-rollout", EPS).prepare(victim, context("Reacher-v5", normalizer))
 
 
 @pytest.mark.parametrize("method", ["sac", "bdr", "vq"])

@@ -76,13 +76,14 @@ blocks:
     denoisers: {aed: {clean_fraction: 0.5}, vaed: {clean_fraction: 0.5}}
     evaluate: {attacks: [codeword, bin-flip, random-search], threats: [white]}
     certify: {episodes: 10}
-  # worst-of judged by a 100-step look-ahead through the dynamics (issue 27), where a copy of them exists.
+  # worst-of judged by a 100-step look-ahead through the dynamics (issue 27), where a copy of them exists: the agent
+  # unattacked after the judged action, and attacked by Min Q after it (worst-of-rollout).
   lookahead:
     envs: [InvertedPendulum-v5, Hopper-v5]
     defenses: {none: [{}, {sa_reg: 0.5}], bdr: {}, vq: {}}
     seeds: [1, 2, 3, 4, 5]
     denoisers: {aed: {clean_fraction: 0.5}, vaed: {clean_fraction: 0.5}}
-    evaluate: {attacks: [worst-of-lookahead], threats: [white]}
+    evaluate: {attacks: [worst-of-lookahead, worst-of-rollout], threats: [white]}
   # The ablations at the paper's budget, one seed: bW on Hopper, K on Reacher, return vs eps, gray-box.
   ablation-bw:
     envs: [Hopper-v5]

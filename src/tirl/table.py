@@ -25,6 +25,7 @@ LABELS = {
     "min-q-strong": "Min Q (strong)",
     "worst-of": "Worst-of",  # the per-state worst of all attacks (white-box)
     "worst-of-lookahead": "Worst-of (look-ahead)",  # the same, judged by a look-ahead through the dynamics
+    "worst-of-rollout": "Worst-of (rollout)",  # the look-ahead with Min Q attacking after the judged action
     "average": "Average",
     "attack-average": "Attack avg",
     "worst": "Worst",

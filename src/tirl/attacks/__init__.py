@@ -1,6 +1,6 @@
 """State attacks by CLI name: the paper's five (Random, Action Diff, Min Q, Robust Sarsa, PA-AD), the adaptive
 searches, and the strongest (Min Q under the strong PGD preset, the per-state worst of all of them, judged by
-the critics or by a look-ahead through the real dynamics).
+the critics or by a look-ahead through the real dynamics, the agent unattacked or attacked by Min Q after).
 
 Each lives in its own module and is imported only when used (PA-AD pulls in Stable-Baselines3).
 """
@@ -31,6 +31,7 @@ STRONGEST_ATTACKS = {
     "min-q-strong": "tirl.attacks.strong:MinQStrong",
     "worst-of": "tirl.attacks.worst_of:WorstOf",
     "worst-of-lookahead": "tirl.attacks.worst_of:WorstOfLookahead",
+    "worst-of-rollout": "tirl.attacks.worst_of:WorstOfRollout",
 }
 ATTACKS = {**PAPER_ATTACKS, **ADAPTIVE_ATTACKS, **STRONGEST_ATTACKS}
 

@@ -2,9 +2,13 @@
 
 A briefly trained critic can rank actions wrongly (on a 2e4-step Hopper VQ agent the action of lowest
 min Q often gives a longer episode). An attacker that knows the environment can check its critic: from the
-clean state s take the action a, let the agent act unattacked for k - 1 more steps in a copy of the
-environment, and score sum_{t<k} gamma^t r_t + gamma^k min_i Q_i(s_k, pi(T(s_k))), with no tail after a
-termination: the k-step Bellman estimate of the value the critic estimates with k = 0. The copy is set from
+clean state s take the action a, let the agent act for k - 1 more steps in a copy of the environment
+(unattacked, or on states a continuation attack perturbs), and score sum_{t<k} gamma^t r_t + gamma^k
+min_i Q_i(s_k, a_k), with no tail after a termination: the k-step estimate of the value of a, then the agent
+(or the continuation attack) as it goes on. Unattacked after a, the judge ranks by what the agent loses in
+k steps if left alone (on Hopper: it prefers slowing the hopper down, which makes it fall later); attacked
+after a, by what a followed by that attack costs (the one-step improvement of the continuation attack, as
+in rollout algorithms). The copy is set from
 the observation, so this needs an environment whose observation holds its simulator state (MuJoCo positions
 and velocities, minus root coordinates the dynamics ignore); `Dynamics.probe` checks that by replaying a
 random trajectory, and finds none for, e.g., Reacher (angles as cos/sin) or Walker2d (clipped velocities).
@@ -15,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from tirl.attacks.base import AttackContext, Victim
+from tirl.attacks.base import Attack, AttackContext, Victim
 from tirl.errors import UsageError
 from tirl.normalizer import Normalizer
 
@@ -75,12 +79,14 @@ class Dynamics:
 class Lookahead:
     """The k-step look-ahead value of actions taken in clean states (lower is more harmful)."""
 
-    def __init__(self, dynamics: Dynamics, normalizer: Normalizer, horizon: int, gamma: float):
+    def __init__(self, dynamics: Dynamics, normalizer: Normalizer, horizon: int, gamma: float,
+                 continuation: Attack | None = None):
         if horizon < 1:
             raise UsageError(f"look-ahead horizon must be >= 1, got {horizon}")
         if not 0 < gamma <= 1:
             raise UsageError(f"look-ahead gamma must be in (0, 1], got {gamma}")
         self.dynamics, self.normalizer, self.horizon, self.gamma = dynamics, normalizer, int(horizon), float(gamma)
+        self.continuation = continuation  # perturbs the states after the first action (None: unattacked)
 
     @torch.no_grad()
     def values(self, victim: Victim, s: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -105,7 +111,12 @@ class Lookahead:
             if not len(live):
                 break
             state = torch.as_tensor(self.normalizer(obs[live]), device=s.device)
-            a = victim.act(state)
+            a = victim.act(state if self.continuation is None else self.attacked(victim, state))
         if len(live):
             value[live] += discount[live] * victim.q(state, a).min(0).values.double().cpu().numpy()
         return torch.as_tensor(value, dtype=torch.float32, device=s.device)
+
+    def attacked(self, victim: Victim, state: torch.Tensor) -> torch.Tensor:
+        """The continuation attack's states (a gradient attack needs autograd, which the roll-out turns off)."""
+        with torch.enable_grad():
+            return self.continuation(victim, state)

@@ -4,14 +4,18 @@ At each step the candidates are s, Min Q and Action Diff under the strong PGD se
 Min Q with gradients that skip T (where T is not the identity), random search and, where T allows, bin-flip
 (BDR) or codeword (VQ). Every candidate passes the eps check. Where the environment's observation holds its
 simulator state (tirl.attacks.lookahead: Hopper, HalfCheetah, InvertedPendulum), `horizon` > 0 (HORIZON
-is the critics' own) judges each by its look-ahead value: its action, the agent acting unattacked after it
-in a copy of the environment, then the critics. A critic can rank states wrongly (on 30 episodes of the
-shipped 1e5-step Hopper SAC + AED agent the critics' pick raised the return above the clean one, 714 against
-658, bench/independent_search.py); the look-ahead checks it on the real dynamics, but saturates where
-the agent recovers within the horizon (on the shipped pendulum VQ agent it played 26 of 1000 where the
-critics play 3; on the Hopper SAC agent it raised the return). Neither judge is the stronger everywhere: the
-default, horizon 0, is Min Q's objective min_i Q_i(s, tanh(mu(T(s~)))), and `worst-of-lookahead`
-(WorstOfLookahead) is the look-ahead's own column, so the per-episode Worst of all takes the better of the two.
+is the critics' own) judges each by its look-ahead value: its action, then the agent acting unattacked in a
+copy of the environment (`worst-of-rollout`: on states the protocol's Min Q perturbs), then the critics.
+A critic can rank states wrongly (on 30 episodes of the shipped 1e5-step Hopper SAC + AED agent the critics'
+pick raised the return above the clean one, 714 against 658, bench/independent_search.py); the look-ahead
+checks it on the real dynamics. Left unattacked after the candidate, the agent recovers within the horizon
+from almost anything (the judge then saturates), and on Hopper that judge slows the hopper down, which
+raises its return; attacked by Min Q after it, the agent falls within the horizon whatever the candidate
+(saturating at the other end: on 3 episodes of the shipped pendulum VQ agent it plays 24 of 1000, unattacked
+after 16; on 5 episodes of the shipped Hopper SAC agent 384 of 873, where the critics' judge plays 627 and
+the unattacked look-ahead more than clean; bench/lookahead_judges.py). No judge is the strongest everywhere:
+the default, horizon 0, is Min Q's objective min_i Q_i(s, tanh(mu(T(s~)))), and `worst-of-lookahead` and
+`worst-of-rollout` are the look-aheads' own columns, so the per-episode Worst of all takes the best of them.
 Playing the lowest, the attack is never better for the agent than no attack or than any of its components
 on the same state, as the judge sees it. Judging through T makes it white-box by nature.
 """
@@ -49,6 +53,7 @@ class WorstOf(SearchAttack):
 
     name = "worst-of"
     threats = ("white",)
+    attacked_after = False  # whether the look-ahead's agent acts on Min Q's states after the judged action
 
     def __init__(self, eps: float, seed: int | None = None, pgd_steps: int = STRONG_PGD["steps"],
                  pgd_restarts: int = STRONG_PGD["restarts"], search_samples: int = 32, search_iterations: int = 10,
@@ -64,6 +69,8 @@ class WorstOf(SearchAttack):
                              keep_best=STRONG_PGD["keep_best"])
         self.starts = pgd_restarts + 1
         self.generator = torch.Generator().manual_seed(int(seed)) if seed is not None else None
+        # the look-ahead's attack on the states after the candidate's action (WorstOfRollout's: the paper's Min Q)
+        self.continuation = MinQ(eps, generator=self.generator) if self.attacked_after else None
         self.searches: dict[str, Attack] = {
             "random-search": RandomSearch(eps, samples=search_samples, iterations=search_iterations, seed=seed),
             "bin-flip": BinFlip(eps, beam=flip_beam), "codeword": CodewordAttack(eps, candidates=codeword_candidates)}
@@ -86,7 +93,8 @@ class WorstOf(SearchAttack):
         for attack in self.search_components(victim).values():
             attack.prepare(victim, context)
         dynamics = Dynamics.probe(context) if self.horizon else None
-        self.lookahead = None if dynamics is None else Lookahead(dynamics, context.normalizer, self.horizon, self.gamma)
+        self.lookahead = None if dynamics is None else Lookahead(dynamics, context.normalizer, self.horizon, self.gamma,
+                                                                 self.continuation)
 
     @torch.no_grad()
     def score(self, victim: Victim, s: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -134,11 +142,19 @@ class WorstOfLookahead(WorstOf):
 
     def __init__(self, eps: float, seed: int | None = None, horizon: int = HORIZON, **options):
         if horizon < 1:
-            raise UsageError(f"worst-of-lookahead needs horizon >= 1, got {horizon}; horizon 0 is worst-of")
+            raise UsageError(f"{self.name} needs horizon >= 1, got {horizon}; horizon 0 is worst-of")
         super().__init__(eps, seed=seed, horizon=horizon, **options)
 
     def prepare(self, victim: Victim, context: AttackContext) -> None:
         super().prepare(victim, context)
         if self.lookahead is None:
-            raise UsageError(f"worst-of-lookahead needs an environment whose observation holds its simulator "
+            raise UsageError(f"{self.name} needs an environment whose observation holds its simulator "
                              f"state (InvertedPendulum, Hopper, HalfCheetah); {context.env_id} has none: use worst-of")
+
+
+class WorstOfRollout(WorstOfLookahead):
+    """Worst-of judged by the look-ahead of each candidate followed by the protocol's Min Q on every later state:
+    the one-step improvement of Min Q (a rollout algorithm's), as a column of its own; the same refusals."""
+
+    name = "worst-of-rollout"
+    attacked_after = True

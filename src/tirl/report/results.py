@@ -20,7 +20,7 @@ from tirl.table import FULL_BUDGET, row_rank
 
 NATURAL = "natural"
 WORST, WORST_PAIRED, WORST_OF, WORST_OF_ALL = "worst", "worst-paired", "worst-of", "worst-of-all"
-PER_STATE_WORST = (WORST_OF, "worst-of-lookahead")  # the per-state worst-of attacks, by either judge
+PER_STATE_WORST = (WORST_OF, "worst-of-lookahead", "worst-of-rollout")  # the per-state worst-of, by each judge
 BOOKKEEPING = ("seed", "eval_every", "eval_episodes", "checkpoint_every")  # do not define a method
 DEFAULT_OPTIONS = {"seed": 12_345, "max_steps": None, "attack_options": {}}
 PGD_WORDS = {"steps": "{} steps", "step_size": "step size {}", "restarts": "{} restarts"}

@@ -117,7 +117,7 @@ SUMMARY_COLUMNS = ["seeds", "steps", NATURAL, "average-gray", "average-white", "
                    "worst-of-all-from", "clears-sac"]
 SUMMARY_TITLE = "Summary (at each environment's paper eps, the paper's PGD settings; mean ± std over seeds)"
 SUMMARY_NOTE = ("Average: Natural and the paper's five attacks, as the paper. Worst of all: white-box, the per-state "
-                "worst-of attack where it was run (the lower of its two judges where both ran), else per episode the "
+                "worst-of attack where it was run (the lowest of its judges where several ran), else per episode the "
                 "lowest return over every attack run (adaptive ones included), averaged. CI above SAC's: whether the 95% CI of the gray-box Average "
                 "and of Worst of all lies wholly above the SAC row trained alike.")
 VERDICT_TITLE = "Verdict at the paper's training budget"
