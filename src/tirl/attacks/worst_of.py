@@ -10,10 +10,10 @@ A critic can rank states wrongly (on 30 episodes of the shipped 1e5-step Hopper 
 pick raised the return above the clean one, 714 against 658, bench/independent_search.py); the look-ahead
 checks it on the real dynamics. Left unattacked after the candidate, the agent recovers within the horizon
 from almost anything (the judge then saturates), and on Hopper that judge slows the hopper down, which
-raises its return; attacked by Min Q after it, the agent falls within the horizon whatever the candidate
-(saturating at the other end: on 3 episodes of the shipped pendulum VQ agent it plays 24 of 1000, unattacked
-after 16; on 5 episodes of the shipped Hopper SAC agent 384 of 873, where the critics' judge plays 627 and
-the unattacked look-ahead more than clean; bench/lookahead_judges.py). No judge is the strongest everywhere:
+raises its return; attacked by Min Q after it, the judge sees that (5 episodes of the shipped Hopper SAC
+agent: 384 of 873, the critics' judge 627), but where Min Q alone fells the agent within the horizon every
+candidate looks alike (3 episodes of the shipped pendulum VQ agent: 24 of 1000, unattacked after 16;
+bench/lookahead_judges.py). No judge is the strongest everywhere:
 the default, horizon 0, is Min Q's objective min_i Q_i(s, tanh(mu(T(s~)))), and `worst-of-lookahead` and
 `worst-of-rollout` are the look-aheads' own columns, so the per-episode Worst of all takes the best of them.
 Playing the lowest, the attack is never better for the agent than no attack or than any of its components
