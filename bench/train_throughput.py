@@ -385,6 +385,8 @@ def specs(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
         out[peer] = {**base, "impl": peer}
     for n in ensembles(args):
         out[f"tirl {n} seeds"] = {**base, "impl": "tirl-seeds", "seeds": n}
+    if args.mixed:
+        out["tirl mixed 15"] = {**base, "impl": "tirl-mixed", "seeds": 5, "codebook_size": 500_000}
     if args.both_cores:
         for label in [label for label in out if label.startswith("tirl")]:
             out[f"{label} 2 threads"] = {**out[label], "threads": 2}
@@ -395,8 +397,6 @@ def specs(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
             out[f"tirl {n} seeds bf16"] = {**base, "impl": "tirl-seeds", "seeds": n, "precision": "bf16"}
     for k in args.codebook_sizes:
         out[f"tirl vq K={k}"] = {**base, "impl": "tirl", "defense": "vq", "codebook_size": k}
-    if args.mixed:
-        out["tirl mixed 15"] = {**base, "impl": "tirl-mixed", "seeds": 5, "codebook_size": 500_000}
     return out
 
 

@@ -444,15 +444,40 @@ def test_a_denoiser_setting_at_its_default_is_the_plain_denoiser(tmp_path):
     assert fits[0][0] != plain[0][0][0] and labels == {None, "aed[clean_fraction=0.5]"}
 
 
-def test_ensemble_grid_trains_an_environments_methods_and_seeds_as_one_ensemble(tmp_path, capsys):
+def ensemble_grid(tmp_path: Path) -> Path:
+    """The tiny grid with SAC and VQ at three seeds each, `ensemble: true`: six runs that can train together."""
     grid = tmp_path / "ens.yaml"
     grid.write_text(TINY.read_text().replace("  bdr: {bin_width: 0.05}", "  vq: {codebook_size: 32}")
                     .replace("seeds: [0, 1]", "seeds: [0, 1, 2]") + "ensemble: true\n")
+    return grid
+
+
+@pytest.mark.parametrize("workers, sizes", [(1, [6]), (2, [3, 3]), (4, [2, 1, 2, 1]), (8, [1] * 6)])
+def test_ensembles_split_the_partners_into_one_contiguous_share_per_worker(tmp_path, workers, sizes):
+    """The six runs' ensembles: `workers` shares in plan order (fixed by the plan, not by timing), each run once."""
+    from tirl.experiments.grid import TrainGroup, ensembles, group_of
+
+    plan = expand(ensemble_grid(tmp_path), tmp_path / "runs")
+    ensemble = ensembles(plan.train, workers)
+    todo = {j.hash: j for j in plan.train}
+    groups = []
+    while todo:
+        first = next(iter(todo.values()))
+        group = group_of(first, todo, ensemble)
+        groups.append(group.members if isinstance(group, TrainGroup) else (group,))
+        assert groups[-1][0] is first
+    assert [len(g) for g in groups] == sizes
+    assert [j for g in groups for j in g] == plan.train  # contiguous shares, every run once
+
+
+def test_ensemble_grid_trains_its_runs_as_one_ensemble_per_worker(tmp_path, capsys):
+    grid = ensemble_grid(tmp_path)
     db = tmp_path / "e.db"
     assert main(["grid", "run", str(grid), "--db", str(db), "--root", str(tmp_path / "runs"), "--workers", "2"]) == 0
     log = capsys.readouterr().err
-    assert ("train InvertedPendulum-v5 none seeds=0,1,2; train InvertedPendulum-v5 vq codebook_size=32 "
-            "vq_mode=kmeans seeds=0,1,2: done (6 runs as one ensemble") in log  # each VQ member its own codebook
+    groups = re.findall(r"^(train .*): done \((\d) runs as one ensemble", log, re.M)
+    assert [n for _, n in groups] == ["3", "3"]  # the six runs spread over both workers, SAC and VQ together
+    assert any("none" in label and "vq codebook_size=32" in label for label, _ in groups)
     runs = Store(db).runs()
     assert len(runs) == 6 and {(r["status"], r["steps"]) for r in runs} == {("done", 200)}
     assert len(Store(db).evaluations()) == 6 * 3

@@ -33,6 +33,13 @@ def resolve_device(requested: str) -> torch.device:
     return torch.device(requested)
 
 
+def is_cpu(requested: str) -> bool:
+    """Whether --device requested works on the CPU here (a cuda that is not visible is refused later, not here)."""
+    import torch
+
+    return requested == "cpu" or (requested == "auto" and not torch.cuda.is_available())
+
+
 def rng_state(device: torch.device) -> dict[str, torch.Tensor]:
     """The device's own generator state (CUDA draws the policy's noise there), for a checkpoint; {} on the CPU."""
     import torch

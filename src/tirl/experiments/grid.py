@@ -26,7 +26,8 @@
                                       # policy smoothed by N(0, sigma^2 I), per sigma (alpha: 0.05; tirl.smoothing)
     threads: 1                        # torch threads per job
     device: auto                      # where training jobs run: auto (CUDA where torch sees it), cpu, cuda
-    ensemble: false                   # true: a cell's seeds train as one batched ensemble (not VQ, PA-ATLA)
+    ensemble: false                   # true: an environment's runs that share network shapes train as batched
+                                      # ensembles, on the CPU one per free worker (not PA-ATLA)
 
 A file composes grids: `blocks:` (name -> a grid's keys) holds several grids, each block taking the file's
 other keys as defaults; `include: [a.yaml, b.yaml]` (paths relative to the file) runs the union of those
@@ -58,7 +59,7 @@ from typing import Any, Callable
 
 import yaml
 
-from tirl.device import DEVICES
+from tirl.device import DEVICES, is_cpu
 from tirl.errors import UsageError
 from tirl.experiments.store import DONE, FAILED, Store, canonical, claim_live
 from tirl.presets import PRESETS, preset
@@ -684,12 +685,28 @@ def job_states(store: Store) -> dict[str, dict[str, Any]]:
 PRIORITY = {EvalJob: 0, CertifyJob: 0, DenoiserJob: 1, TrainJob: 2, TrainGroup: 2}  # finish trained runs before training more
 
 
-def group_of(job: TrainJob, todo: dict[str, Any]) -> TrainGroup | TrainJob:
-    """Take job and its pending ensemble partners out of todo, as one group (or job alone)."""
-    key = ensemble_key(job)
-    members = [j for j in todo.values()
-               if isinstance(j, TrainJob) and j.ensemble and key is not None and ensemble_key(j) == key]
-    for j in members or [job]:
+def ensembles(jobs: list[TrainJob], workers: int) -> dict[str, str]:
+    """hash -> the ensemble each `ensemble: true` training job joins: its partners (tirl.seeds.ensemble_key) and,
+    on the CPU, which of `workers` contiguous shares of them in plan order, so the shares fill the workers (there a
+    process per core trains faster than one process with all of them: BENCHMARKS.md, the quiet run). Fixed by
+    the plan and --workers alone, so a resumed grid forms the same ensembles."""
+    partners: dict[str, list[TrainJob]] = {}
+    for job in jobs:
+        key = ensemble_key(job) if job.ensemble else None
+        if key is not None:
+            partners.setdefault(key, []).append(job)
+    out = {}
+    for key, members in partners.items():
+        shares = min(workers, len(members)) if is_cpu(members[0].device) else 1
+        out |= {j.hash: f"{key}/{i * shares // len(members)}" for i, j in enumerate(members)}
+    return out
+
+
+def group_of(job: TrainJob, todo: dict[str, Any], ensemble: dict[str, str]) -> TrainGroup | TrainJob:
+    """Take job and its pending partners of one ensemble out of todo, as one group (or job alone)."""
+    key = ensemble.get(job.hash)
+    members = [job, *(j for j in todo.values() if j is not job and key is not None and ensemble.get(j.hash) == key)]
+    for j in members:
         del todo[j.hash]
     return TrainGroup(tuple(members), job.threads) if len(members) > 1 else job
 
@@ -702,6 +719,7 @@ def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
     states = job_states(store)
     finished = {h for h, row in states.items() if row["status"] == "done"}
     todo = {j.hash: j for j in plan.jobs if j.hash not in finished}
+    ensemble = ensembles(plan.train, backend.workers)
     counts = {"skipped": len(plan.jobs) - len(todo), "done": 0, "failed": 0, "blocked": 0}
     failed: set[str] = set()
     flying: dict[Any, TrainJob | TrainGroup | DenoiserJob | EvalJob | CertifyJob] = {}
@@ -716,7 +734,7 @@ def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
                 counts["blocked"] += 1
             elif (all(d in finished for d in job.deps) and retry_at.get(h, 0.0) <= now
                   and len(flying) < backend.workers):
-                job = group_of(job, todo) if isinstance(job, TrainJob) and job.ensemble else todo.pop(h)
+                job = group_of(job, todo, ensemble) if isinstance(job, TrainJob) else todo.pop(h)
                 flying[backend.submit(job, str(store.path))] = job
         if not flying:
             time.sleep(0.5)
