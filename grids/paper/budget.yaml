@@ -2,8 +2,9 @@
 # official code's frame (normalizer statistics never frozen, `norm_freeze: never`) so the numbers compare to the
 # paper's Tables 2-4; RS and PA-AD at their full default budget; the paper's five attacks gray- and white-box,
 # worst-of (white-box only, the grid plans no gray cell for it), the adaptive searches and the exact
-# certificates; 50 paired episodes. A cell's methods x seeds train as one batched ensemble (tirl.seeds).
-#   tirl grid run grids/paper/budget.yaml --block NAME [--seeds 1] --workers 1 --db results/tirl.db --root ~/tirl-runs
+# certificates; 50 paired episodes. A block's methods x seeds train as batched ensembles (tirl.seeds), one per worker.
+#   tirl grid run grids/paper/budget.yaml --block NAME [--seeds 1] --workers 2 --db results/tirl.db --root ~/tirl-runs
+# On 2 cores one pendulum seed trains as two 2-member ensembles, one per core.
 # Order (each stop leaves complete rows): `--block inverted-pendulum --seeds K` for K = 1..5, then reacher the
 # same way, then hopper seed by seed; the other blocks when those are done. Runs shared with
 # grids/results/*.yaml by config hash are not trained twice, but their evaluations need the run directory.

@@ -98,7 +98,7 @@ class TrainJob:
     run_dir: str
     threads: int = 1
     deps: tuple[str, ...] = ()
-    ensemble: bool = False  # may train batched with its cell's other seeds (`ensemble: true`)
+    ensemble: bool = False  # may train batched with its partners (`ensemble: true`; `ensembles`)
     device: str = "auto"  # --device of the trainer (tirl.device; not part of the hash)
 
     @property
