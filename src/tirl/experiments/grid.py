@@ -27,7 +27,7 @@
     threads: 1                        # torch threads per job
     device: auto                      # where training jobs run: auto (CUDA where torch sees it), cpu, cuda
     ensemble: false                   # true: an environment's runs that share network shapes train as batched
-                                      # ensembles, on the CPU one per free worker (not PA-ATLA)
+                                      # ensembles, on the CPU one per worker (not PA-ATLA)
 
 A file composes grids: `blocks:` (name -> a grid's keys) holds several grids, each block taking the file's
 other keys as defaults; `include: [a.yaml, b.yaml]` (paths relative to the file) runs the union of those
