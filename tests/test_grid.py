@@ -22,6 +22,7 @@ from tirl.errors import UsageError
 from tirl.experiments.grid import expand, grid_blocks, parse_seeds, parse_set, run_grid, status_lines
 from tirl.experiments.jobs import run_job
 from tirl.experiments.store import Store
+from tirl.run import RunDir
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "grids" / "tiny.yaml"
@@ -80,6 +81,20 @@ def test_tiny_grid_local_complete_and_rerun_is_a_no_op(local, capsys):
     assert grid_run(local.parent, "local") == 0
     assert "16 jobs: 0 run, 16 already done, 0 failed" in capsys.readouterr().out
     assert [(r["id"], r["updated"]) for r in Store(local).evaluations()] == before
+
+
+def test_a_grid_keeps_each_runs_training_curve_and_fills_in_one_it_lacks(local, tmp_path):
+    db = tmp_path / "curves.db"
+    with sqlite3.connect(local) as source, sqlite3.connect(db) as copy:
+        source.backup(copy)
+    runs = Store(db).runs()
+    curves = {r["hash"]: json.loads(r["curve"]) for r in runs}
+    assert all(curves[r["hash"]] == RunDir(Path(r["run_dir"])).curve() for r in runs)
+    assert all([step for step, _ in c] == [200] for c in curves.values())  # tiny.yaml: eval_every 200, 200 steps
+    with sqlite3.connect(db) as raw:  # as a run trained before the database kept curves
+        raw.execute("UPDATE runs SET curve = NULL WHERE hash = ?", (runs[0]["hash"],))
+    assert main(["grid", "run", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
+    assert {r["hash"]: json.loads(r["curve"]) for r in Store(db).runs()} == curves
 
 
 def test_a_superset_grid_into_the_same_database_skips_the_shared_jobs_and_keeps_their_rows(local, tmp_path, capsys):

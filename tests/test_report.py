@@ -11,6 +11,7 @@ import dataclasses
 import io
 import json
 import re
+import sqlite3
 import subprocess
 import sys
 from pathlib import Path
@@ -61,15 +62,13 @@ def fixed_database(tmp: Path) -> Path:
             for seed in range(seeds):
                 config = TrainConfig(env_id=env, defense=defense, seed=seed, steps=1000, **params).resolved()
                 h = config_digest(config.to_json())
-                run_dir = tmp / "runs" / h
-                run_dir.mkdir(parents=True)
-                (run_dir / "evals.jsonl").write_text("".join(
-                    json.dumps({"step": step, "mean": base * scale * step / 1000 + seed, "returns": []}) + "\n"
-                    for step in (500, 1000)))
                 store.register_run({"hash": h, "env": env, "defense": defense, "params": json.dumps(params),
-                                    "seed": seed, "config": canonical(config.to_json()), "run_dir": str(run_dir)})
+                                    "seed": seed, "config": canonical(config.to_json()),
+                                    "run_dir": str(tmp / "runs" / h)})  # never made: the report needs none
                 store.claim("runs", h, "fixture:1")
-                store.finish("runs", h, "fixture:1", steps=1000, wall_s=10.0, steps_per_s=50.0 + 5 * m + seed)
+                curve = [[step, base * scale * step / 1000 + seed] for step in (500, 1000)]
+                store.finish("runs", h, "fixture:1", steps=1000, wall_s=10.0, steps_per_s=50.0 + 5 * m + seed,
+                             curve=json.dumps(curve))
                 natural = base * scale * (1 + 0.01 * seed)
                 store_cell(store, h, "natural", "none", 0.0, [natural - 10.0, natural + 10.0], wall_s=2.0 + seed)
                 settings = [("gray", 0.075), ("gray", 0.15)] + [("white", 0.075)] * (env == "Hopper-v5")
@@ -161,10 +160,13 @@ def test_report_writes_plots(tmp_path):
     assert all((tmp_path / "out" / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for n in names if n.endswith(".png"))
 
 
-def test_training_curves_name_the_seeds_whose_run_directory_is_at_hand(tmp_path):
-    results = load_results(Store(fixed_database(tmp_path)), ["Hopper-v5"])
-    sac = sorted((r for r in results.runs.values() if r["method"] == "SAC"), key=lambda r: r["seed"])
-    (Path(sac[0]["run_dir"]) / "evals.jsonl").unlink()  # as on a machine without that run's directory
+def test_training_curves_come_from_the_database_and_name_the_seeds_that_have_one(tmp_path):
+    db = fixed_database(tmp_path)
+    first_sac = min((r for r in Store(db).runs() if r["env"] == "Hopper-v5" and r["defense"] == "none"
+                     and r["params"] == "{}"), key=lambda r: r["seed"])
+    with sqlite3.connect(db) as raw:  # a run finished before the database kept curves, its directory gone
+        raw.execute("UPDATE runs SET curve = NULL WHERE hash = ?", (first_sac["hash"],))
+    results = load_results(Store(db), ["Hopper-v5"])
     points = training_curves(results)["Hopper-v5"]["SAC"]
     assert {step: sorted(v) for step, v in points.items()} == {500: [1501.0, 1502.0, 1503.0, 1504.0],
                                                                1000: [3001.0, 3002.0, 3003.0, 3004.0]}

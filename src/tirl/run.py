@@ -222,6 +222,12 @@ class RunDir:
         with open(self.path / "evals.jsonl", "a") as f:
             f.write(json.dumps(record) + "\n")
 
+    def curve(self) -> list[list[float]]:
+        """The periodic evaluations as [step, mean return] pairs, oldest first (none before the first)."""
+        path = self.path / "evals.jsonl"
+        records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+        return [[r["step"], r["mean"]] for r in records]
+
 
 def user_cache() -> Path:
     """$XDG_CACHE_HOME/tirl (default ~/.cache/tirl): what tirl keeps for agents it must not write into."""

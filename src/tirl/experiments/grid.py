@@ -641,6 +641,17 @@ def register(plan: Plan, store: Store) -> None:
             store.register_eval_job(job.hash, job.run, job.attack)
 
 
+def record_curves(plan: Plan, store: Store) -> None:
+    """Store the training curve of each done run of the plan that has none yet while its evals.jsonl is at hand
+    (trained before the database kept curves, or by a runner that predates it)."""
+    done = {r["hash"] for r in store.runs() if r["status"] == "done" and r["curve"] is None}
+    for job in plan.train:
+        if job.hash in done and (Path(job.run_dir) / "evals.jsonl").exists():
+            from tirl.run import RunDir  # torch, only where there is a curve to read
+
+            store.record_curve(job.hash, RunDir(Path(job.run_dir)).curve())
+
+
 def superseded_cells(job: EvalJob, revisions: dict[tuple, int | None], defense: str) -> list[tuple[str, float]]:
     """The (threat, eps) cells of an evaluation job stored at a revision of its attack that a later fix changes
     (tirl.revisions); defense: the run's own (the agent has a T with it, or with a test-time denoiser or T)."""
@@ -715,6 +726,7 @@ def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
     """Run every job not yet done, each once its dependencies are, at most backend.workers at a time and
     evaluations first, so results arrive run by run; returns counts by outcome."""
     register(plan, store)
+    record_curves(plan, store)
     reopen_superseded(plan, store, log)
     states = job_states(store)
     finished = {h for h, row in states.items() if row["status"] == "done"}

@@ -95,8 +95,9 @@ def trainer_for(job: TrainJob):
 
 
 def run_facts(trainer, summary: dict[str, Any], started: int) -> dict[str, Any]:
-    """A trained run's checkpoint, steps and speed for the runs table."""
-    facts = {"checkpoint": str(trainer.run.latest()), "steps": summary["steps"], "wall_s": summary["wall_s"]}
+    """A trained run's checkpoint, steps, speed and training curve for the runs table."""
+    facts = {"checkpoint": str(trainer.run.latest()), "steps": summary["steps"], "wall_s": summary["wall_s"],
+             "curve": json.dumps(trainer.run.curve())}
     if summary["steps"] > started:  # a run finished before a kill keeps the speed it was measured at
         facts["steps_per_s"] = summary["steps_per_s"]
     return facts

@@ -73,7 +73,8 @@ CREATE TABLE IF NOT EXISTS runs (
   steps INTEGER,
   wall_s REAL,
   steps_per_s REAL,
-  updated REAL
+  updated REAL,
+  curve TEXT
 );
 CREATE TABLE IF NOT EXISTS denoisers (
   hash TEXT PRIMARY KEY,
@@ -125,7 +126,8 @@ CREATE TABLE IF NOT EXISTS superseded_evaluations (
   replaced REAL NOT NULL
 );
 """
-ADDED_COLUMNS = {"certificates": ("sigma REAL", "alpha REAL", "mean REAL", "certified_return REAL",
+ADDED_COLUMNS = {"runs": ("curve TEXT",),  # the training evaluations, [[step, mean], ...] (tirl.run.RunDir.curve)
+                 "certificates": ("sigma REAL", "alpha REAL", "mean REAL", "certified_return REAL",
                                   "floor_known INTEGER"),  # the smoothed certificate (tirl.smoothing)
                  "evaluations": ("revision INTEGER",)}  # the attack's revision (tirl.revisions)
 
@@ -272,6 +274,11 @@ class Store:
         with self.transaction() as db:
             db.execute(f"UPDATE {table} SET {assignments} WHERE hash = :hash AND owner = :owner",
                        {**sets, "hash": hash_, "owner": owner})
+
+    def record_curve(self, hash_: str, curve: list[list[float]]) -> None:
+        """Keep a run's training curve in the database, so figures outlive its run directory."""
+        with self.transaction() as db:
+            db.execute("UPDATE runs SET curve = ? WHERE hash = ?", (json.dumps(curve), hash_))
 
     def upsert_evaluation(self, row: dict[str, Any]) -> None:
         """Insert or replace one evaluation cell by its unique key; a row it replaces at an older revision of

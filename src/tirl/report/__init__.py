@@ -11,7 +11,7 @@ lies above every other row's. Attacks that exist only white-box (they score thro
 adaptive searches, worst-of) get a table of their own and never enter a gray-box table; gray-box cells of them
 in a database are left out, and the report says how many. The summary gives one line per environment and
 method at the paper's eps. Plots: return vs eps per attack for each swept hyperparameter (the paper's bW and
-K ablation figures), and training curves from evals.jsonl.
+K ablation figures), and training curves from the runs' curves in the database.
 
 The modules, in the order they build on each other: results (the database's runs and cells), rows (what a
 table holds), tables (cells with their statistics), summary (the summary and the verdict), blocks (the whole

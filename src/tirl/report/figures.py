@@ -1,5 +1,5 @@
 """The report's plots: return vs eps per attack for each swept hyperparameter (the paper's bW and K ablation
-figures), and training curves from each run's evals.jsonl.
+figures), and training curves from the runs' curves in the database.
 """
 
 from __future__ import annotations
@@ -83,23 +83,20 @@ def ablation_plots(results: Results, out: Path) -> list[Path]:
 
 
 def training_curves(results: Results) -> dict[str, dict[str, dict[int, list[float]]]]:
-    """env -> method -> step -> eval returns over seeds, from each run's evals.jsonl."""
+    """env -> method -> step -> eval returns over seeds, from the curves the database holds."""
     curves: dict[str, dict[str, dict[int, list[float]]]] = {}
     for r in sorted(results.runs.values(), key=lambda r: r["hash"]):
-        path = Path(r["run_dir"]) / "evals.jsonl"
-        if r["test_defense"] is not None or not path.exists():  # a denoiser does not change the training
+        if r["test_defense"] is not None or not r.get("curve"):  # a denoiser does not change the training
             continue
         points = curves.setdefault(r["env"], {}).setdefault(r["method"], {})
-        for line in path.read_text().splitlines():
-            if line.strip():
-                record = json.loads(line)
-                points.setdefault(int(record["step"]), []).append(float(record["mean"]))
+        for step, mean in json.loads(r["curve"]):
+            points.setdefault(int(step), []).append(float(mean))
     return curves
 
 
 def curve_label(method: str, points: dict[int, list[float]]) -> str:
-    """A training curve's legend entry with the seeds it averages: only runs whose directory (evals.jsonl) is
-    at hand are drawn, which may be fewer than the tables' seeds."""
+    """A training curve's legend entry with the seeds it averages: only runs whose curve the database holds are
+    drawn (not those finished before it kept curves, with their directories gone), maybe fewer than the tables'."""
     return seeds_label(method, max(map(len, points.values())))
 
 
