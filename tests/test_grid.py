@@ -19,8 +19,9 @@ import pytest
 from tirl.cli import build_parser, main
 from tirl.commands.grid import plan_of
 from tirl.errors import UsageError
-from tirl.experiments.grid import expand, grid_blocks, parse_seeds, parse_set, run_grid, status_lines
+from tirl.experiments.grid import expand, grid_blocks, parse_seeds, parse_set
 from tirl.experiments.jobs import run_job
+from tirl.experiments.scheduler import run_grid, status_lines
 from tirl.experiments.store import Store
 from tirl.run import RunDir
 
@@ -470,7 +471,8 @@ def ensemble_grid(tmp_path: Path) -> Path:
 @pytest.mark.parametrize("workers, sizes", [(1, [6]), (2, [3, 3]), (4, [2, 1, 2, 1]), (8, [1] * 6)])
 def test_ensembles_split_the_partners_into_one_contiguous_share_per_worker(tmp_path, workers, sizes):
     """The six runs' ensembles: `workers` shares in plan order (fixed by the plan, not by timing), each run once."""
-    from tirl.experiments.grid import TrainGroup, ensembles, group_of
+    from tirl.experiments.grid import TrainGroup
+    from tirl.experiments.scheduler import ensembles, group_of
 
     plan = expand(ensemble_grid(tmp_path), tmp_path / "runs")
     ensemble = ensembles(plan.train, workers)

@@ -65,7 +65,7 @@ def log(line: str) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     from tirl.errors import UsageError
     from tirl.experiments.backends import BACKENDS, make_backend
-    from tirl.experiments.grid import run_grid
+    from tirl.experiments.scheduler import run_grid
     from tirl.experiments.store import Store
 
     if args.backend not in BACKENDS:
@@ -84,7 +84,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    from tirl.experiments.grid import status_lines
+    from tirl.experiments.scheduler import status_lines
     from tirl.experiments.store import Store
 
     plan = plan_of(args)

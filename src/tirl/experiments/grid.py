@@ -42,8 +42,7 @@ Every training job is identified by the hash of its resolved TrainConfig, so the
 grids is one run. A denoiser job fits TIRL-AED or TIRL-VAED to a finished run's replay buffer. An
 evaluation job is (run, test-time denoiser, T spec or none, attack) over every threat x eps cell; the clean
 ("natural") arm is a job of its own; a certification job is (BDR or VQ run, eps), or (any run, eps, sigma,
-alpha) for a smoothed one. `run_grid` schedules jobs on a backend as their dependencies
-finish; jobs already done in the database are skipped, so re-running a grid resumes it.
+alpha) for a smoothed one. This module makes the plan; tirl.experiments.scheduler runs it.
 """
 
 from __future__ import annotations
@@ -52,18 +51,16 @@ import dataclasses
 import hashlib
 import itertools
 import json
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 import yaml
 
-from tirl.device import DEVICES, is_cpu
+from tirl.device import DEVICES
 from tirl.errors import UsageError
-from tirl.experiments.store import DONE, FAILED, Store, canonical, claim_live
+from tirl.experiments.store import canonical
 from tirl.presets import PRESETS, preset
-from tirl.revisions import superseding
 
 NATURAL = "natural"
 SA, ATLA = ("sa_reg", "sa_eps", "sa_steps"), ("atla_steps", "atla_eps", "atla_every", "atla_ramp")
@@ -619,189 +616,3 @@ def first_of(jobs: list) -> list:
     for job in jobs:
         kept.setdefault(job.hash, job)
     return list(kept.values())
-
-
-def register(plan: Plan, store: Store) -> None:
-    """Record every job in the database (known ones keep their state and run directory)."""
-    dirs = {}
-    for job in plan.train:
-        c = job.config
-        params = {k: c[k] for k in DEFENSE_PARAMS[c["defense"]]}
-        job.run_dir = store.register_run({"hash": job.hash, "env": c["env_id"], "defense": c["defense"],
-                                          "params": json.dumps(params, sort_keys=True), "seed": c["seed"],
-                                          "config": canonical(c), "run_dir": job.run_dir})
-        dirs[job.hash] = job.run_dir
-    for job in [*plan.denoise, *plan.evaluate, *plan.certify]:
-        job.run_dir = dirs[job.run]
-        if isinstance(job, DenoiserJob):
-            store.register_denoiser(job.hash, job.run, job.defense)
-        elif isinstance(job, CertifyJob):
-            store.register_certificate(job.hash, job.run, job.eps, job.episodes, job.sigma, job.alpha)
-        else:
-            store.register_eval_job(job.hash, job.run, job.attack)
-
-
-def record_curves(plan: Plan, store: Store) -> None:
-    """Store the training curve of each done run of the plan that has none yet while its evals.jsonl is at hand
-    (trained before the database kept curves, or by a runner that predates it)."""
-    done = {r["hash"] for r in store.runs() if r["status"] == "done" and r["curve"] is None}
-    for job in plan.train:
-        if job.hash in done and (Path(job.run_dir) / "evals.jsonl").exists():
-            from tirl.run import RunDir  # torch, only where there is a curve to read
-
-            store.record_curve(job.hash, RunDir(Path(job.run_dir)).curve())
-
-
-def superseded_cells(job: EvalJob, revisions: dict[tuple, int | None], defense: str) -> list[tuple[str, float]]:
-    """The (threat, eps) cells of an evaluation job stored at a revision of its attack that a later fix changes
-    (tirl.revisions); defense: the run's own (the agent has a T with it, or with a test-time denoiser or T)."""
-    has_t = defense != "none" or job.settings.get("defense") is not None
-    return [(threat, eps) for threat, eps in job.cells
-            if (key := (job.run, job.attack, eps, threat, job.episodes, job.options)) in revisions
-            and superseding(job.attack, revisions[key], threat, has_t)]
-
-
-def superseded_in(plan: Plan, revisions: dict[tuple, int | None]) -> dict[str, list[tuple[str, float]]]:
-    """Evaluation job hash -> its superseded cells, for the jobs of plan that have any."""
-    defenses = {job.hash: job.config["defense"] for job in plan.train}
-    found = {job.hash: superseded_cells(job, revisions, defenses[job.run]) for job in plan.evaluate}
-    return {h: cells for h, cells in found.items() if cells}
-
-
-def reopen_superseded(plan: Plan, store: Store, log: Log) -> None:
-    """Set pending again every done evaluation job with superseded cells whose run has a checkpoint to evaluate,
-    so this run of the grid recomputes them; say how many cannot be (their run directory is gone)."""
-    from tirl.run import RunDir
-
-    superseded, states = superseded_in(plan, store.evaluation_revisions()), job_states(store)
-    gone = 0
-    for job in plan.evaluate:
-        stale = superseded.get(job.hash)
-        if not stale or states[job.hash]["status"] != "done":
-            continue
-        if RunDir(Path(job.run_dir)).latest() is None:
-            gone += len(stale)
-        else:
-            store.reopen("eval_jobs", job.hash)
-            log(f"{job.label}: {len(stale)} superseded cell{'s' * (len(stale) > 1)}, to be recomputed")
-    if gone:
-        log(f"{gone} superseded cells cannot be recomputed here: their runs' checkpoints are gone")
-
-
-def job_states(store: Store) -> dict[str, dict[str, Any]]:
-    """hash -> runs or eval_jobs row, for every job in the database."""
-    return {row["hash"]: row for row in [*store.runs(), *store.denoisers(), *store.eval_jobs(), *store.certificates()]}
-
-
-PRIORITY = {EvalJob: 0, CertifyJob: 0, DenoiserJob: 1, TrainJob: 2, TrainGroup: 2}  # finish trained runs before training more
-
-
-def ensembles(jobs: list[TrainJob], workers: int) -> dict[str, str]:
-    """hash -> the ensemble each `ensemble: true` training job joins: its partners (tirl.seeds.ensemble_key) and,
-    on the CPU, which of `workers` contiguous shares of them in plan order, so the shares fill the workers (there a
-    process per core trains faster than one process with all of them: BENCHMARKS.md, the quiet run). Fixed by
-    the plan and --workers alone, so a resumed grid forms the same ensembles."""
-    partners: dict[str, list[TrainJob]] = {}
-    for job in jobs:
-        key = ensemble_key(job) if job.ensemble else None
-        if key is not None:
-            partners.setdefault(key, []).append(job)
-    out = {}
-    for key, members in partners.items():
-        shares = min(workers, len(members)) if is_cpu(members[0].device) else 1
-        out |= {j.hash: f"{key}/{i * shares // len(members)}" for i, j in enumerate(members)}
-    return out
-
-
-def group_of(job: TrainJob, todo: dict[str, Any], ensemble: dict[str, str]) -> TrainGroup | TrainJob:
-    """Take job and its pending partners of one ensemble out of todo, as one group (or job alone)."""
-    key = ensemble.get(job.hash)
-    members = [job, *(j for j in todo.values() if j is not job and key is not None and ensemble.get(j.hash) == key)]
-    for j in members:
-        del todo[j.hash]
-    return TrainGroup(tuple(members), job.threads) if len(members) > 1 else job
-
-
-def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
-    """Run every job not yet done, each once its dependencies are, at most backend.workers at a time and
-    evaluations first, so results arrive run by run; returns counts by outcome."""
-    register(plan, store)
-    record_curves(plan, store)
-    reopen_superseded(plan, store, log)
-    states = job_states(store)
-    finished = {h for h, row in states.items() if row["status"] == "done"}
-    todo = {j.hash: j for j in plan.jobs if j.hash not in finished}
-    ensemble = ensembles(plan.train, backend.workers)
-    counts = {"skipped": len(plan.jobs) - len(todo), "done": 0, "failed": 0, "blocked": 0}
-    failed: set[str] = set()
-    flying: dict[Any, TrainJob | TrainGroup | DenoiserJob | EvalJob | CertifyJob] = {}
-    retry_at: dict[str, float] = {}
-    while todo or flying:
-        now = time.monotonic()
-        for h, job in sorted(todo.items(), key=lambda item: PRIORITY[type(item[1])]):
-            if h not in todo:  # taken into an ensemble group this round
-                continue
-            if any(d in failed for d in job.deps):
-                del todo[h]
-                counts["blocked"] += 1
-            elif (all(d in finished for d in job.deps) and retry_at.get(h, 0.0) <= now
-                  and len(flying) < backend.workers):
-                job = group_of(job, todo, ensemble) if isinstance(job, TrainJob) else todo.pop(h)
-                flying[backend.submit(job, str(store.path))] = job
-        if not flying:
-            time.sleep(0.5)
-            continue
-        for handle, (outcome, message) in backend.wait(list(flying), timeout=1.0):
-            job = flying.pop(handle)
-            hashes = [j.hash for j in job.members] if isinstance(job, TrainGroup) else [job.hash]
-            if outcome == DONE:
-                finished.update(hashes)
-                counts["done"] += len(hashes)
-                log(f"{job.label}: done{message}")
-            elif outcome == FAILED:
-                failed.update(hashes)
-                counts["failed"] += len(hashes)
-                log(f"{job.label}: FAILED: {message}")
-            else:  # busy: another live process holds it; look again shortly
-                todo[job.hash], retry_at[job.hash] = job, time.monotonic() + 1.0
-    return counts
-
-
-def job_status(row: dict[str, Any] | None, now: float) -> str:
-    """pending, running, done or failed; a 'running' claim of a dead process reads 'running (stale)'."""
-    if row is None:
-        return "pending"
-    if row["status"] == "running" and not claim_live(row["owner"], row["heartbeat"], now):
-        return "running (stale: its process is gone; the next run redoes it)"
-    return row["status"]
-
-
-def status_lines(plan: Plan, store: Store | None) -> list[str]:
-    """Counts per job kind and status, stored cells, then every job that is not done with its state."""
-    states = job_states(store) if store is not None else {}
-    stored = store.evaluation_revisions() if store is not None else {}
-    now = time.time()
-    lines = [f"grid {plan.name}: {len(plan.train)} training jobs, "
-             + (f"{len(plan.denoise)} denoiser jobs, " if plan.denoise else "")
-             + f"{len(plan.evaluate)} evaluation jobs"
-             + (f", {len(plan.certify)} certification jobs" if plan.certify else "")]
-    details = []
-    kinds = (("training", plan.train), ("denoiser", plan.denoise), ("evaluation", plan.evaluate),
-             ("certification", plan.certify))
-    for kind, jobs in (k for k in kinds if k[1] or k[0] in ("training", "evaluation")):
-        counts = dict.fromkeys(("done", "running", "failed", "pending"), 0)
-        for job in jobs:
-            state = job_status(states.get(job.hash), now)
-            counts[state.split()[0]] += 1
-            if state != "done":
-                row = states.get(job.hash) or {}
-                extra = f": {row['error']}" if state == "failed" else (
-                    f" (owner {row['owner']})" if state == "running" else "")
-                details.append(f"{state.split()[0]:8} {job.label}{extra}"
-                               + (f" [{state}]" if state.startswith("running (") else ""))
-        lines.append(f"{kind}: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
-    cells = [(j.run, j.attack, e, t, j.episodes, j.options) for j in plan.evaluate for t, e in j.cells]
-    superseded = sum(map(len, superseded_in(plan, stored).values()))
-    lines.append(f"evaluation cells stored: {sum(c in stored for c in cells)} of {len(cells)}"
-                 + (f" ({superseded} superseded by a later fix to their attack: tirl.revisions)" if superseded else ""))
-    return lines + details
