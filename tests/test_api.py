@@ -124,3 +124,24 @@ def test_out_refuses_runs_that_would_share_a_directory(tmp_path: Path, capsys) -
     code = main(["evaluate", str(SHIPPED), str(ROOT / "agents" / "Hopper-v5" / "vq"), "--episodes", "1",
                  "--out", str(tmp_path)])
     assert code == 2 and "share an output directory (vq)" in capsys.readouterr().err
+
+
+def test_training_a_grid_and_its_report_are_each_a_line_of_python(tmp_path, one_thread) -> None:
+    """README, Python API: what `tirl train`, `tirl grid run` and `tirl report` do, from a notebook."""
+    from tirl import train
+    from tirl.experiments.grid import expand
+    from tirl.experiments.scheduler import run_plan
+    from tirl.experiments.store import open_existing
+    from tirl.report import load_results, render
+    from tirl.run import TrainConfig
+
+    config = TrainConfig(env_id="InvertedPendulum-v5", defense="bdr", steps=300, warmup_steps=200, eval_every=300,
+                         eval_episodes=1, replay_size=1000)
+    summary = train.start(config, str(tmp_path / "ip-bdr"), progress=False).train()
+    assert summary["steps"] == 300 and tirl.load(str(tmp_path / "ip-bdr")).config.defense == "bdr"
+    db = tmp_path / "tirl.db"
+    counts = run_plan(expand(ROOT / "grids" / "tiny.yaml", tmp_path / "grid", seeds=[0]), db, log=lambda line: None)
+    assert counts == {"skipped": 0, "done": 8, "failed": 0, "blocked": 0}  # 2 runs, their 3 cells each
+    rows = [line.split("|")[1].strip() for line in render(load_results(open_existing(db)), "md").splitlines()
+            if line.startswith("| SAC")]
+    assert {"SAC", "SAC-TIRL-BDR"} <= set(rows)

@@ -294,10 +294,10 @@ def update(agent: SAC, members: list[Trainer]) -> list[dict[str, torch.Tensor]]:
              **m.agent.transform.learn(x)} for i, (m, x) in enumerate(zip(members, s))]
 
 
-def start(config: TrainConfig, out: Path, progress: bool = True,
+def start(config: TrainConfig, out: Path | str, progress: bool = True,
           device: torch.device = CPU) -> Trainer:
     """A new run in out (refusing a directory that holds another run), trained on device."""
-    config = config.resolved()
+    out, config = Path(out), config.resolved()
     validate(config)
     check_device(config, device)
     run = RunDir(out)

@@ -63,21 +63,11 @@ def log(line: str) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from tirl.errors import UsageError
-    from tirl.experiments.backends import BACKENDS, make_backend
-    from tirl.experiments.scheduler import run_grid
-    from tirl.experiments.store import Store
+    from tirl.experiments.scheduler import run_plan
 
-    if args.backend not in BACKENDS:
-        raise UsageError(f"unknown --backend {args.backend!r}; valid: {', '.join(BACKENDS)}")
     plan = plan_of(args)
-    store = Store(args.db)
-    backend = make_backend(args.backend, args.workers, args.ray_address)
     t0 = time.perf_counter()
-    try:
-        counts = run_grid(plan, store, backend, log)
-    finally:
-        backend.close()
+    counts = run_plan(plan, args.db, args.workers, args.backend, args.ray_address, log)
     print(f"grid {plan.name}: {len(plan.jobs)} jobs: {counts['done']} run, {counts['skipped']} already done, "
           f"{counts['failed']} failed, {counts['blocked']} blocked by a failure ({time.perf_counter() - t0:.1f} s)")
     return 1 if counts["failed"] or counts["blocked"] else 0

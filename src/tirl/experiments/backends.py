@@ -113,4 +113,4 @@ def make_backend(name: str, workers: int = 1, address: str | None = None) -> Bac
         return LocalBackend(workers)
     if name == "ray":
         return RayBackend(workers, address)
-    raise UsageError(f"unknown backend {name!r}; valid: {', '.join(BACKENDS)}")
+    raise UsageError(f"unknown --backend {name!r}; valid: {', '.join(BACKENDS)}")

@@ -61,6 +61,7 @@ from tirl.device import DEVICES
 from tirl.errors import UsageError
 from tirl.experiments.store import canonical
 from tirl.presets import PRESETS, preset
+from tirl.revisions import superseding
 
 NATURAL = "natural"
 SA, ATLA = ("sa_reg", "sa_eps", "sa_steps"), ("atla_steps", "atla_eps", "atla_every", "atla_ramp")
@@ -355,7 +356,7 @@ def override(grid: dict[str, Any], sets: list[tuple[tuple[str, ...], Any]]) -> d
     return grid
 
 
-def expand(path: Path, root: Path, seeds: list[int] | None = None, sets: list[tuple[tuple[str, ...], Any]] = (),
+def expand(path: Path | str, root: Path | str, seeds: list[int] | None = None, sets: list[tuple[tuple[str, ...], Any]] = (),
            only: list[str] | None = None) -> Plan:
     """The grid file at path as jobs: the blocks named in only (default: all), each with seeds and the
     (key path, value) sets in place; run directories go under root/<block's grid name>/."""
@@ -597,6 +598,15 @@ def eval_jobs(run: TrainJob, s: dict[str, Any], eps: list[float], threads: int,
                     "options": options})
         jobs.append(EvalJob(h, run.hash, run.run_dir, attack, attack_cells, s["episodes"], options, threads, deps))
     return jobs
+
+
+def superseded_cells(job: EvalJob, revisions: dict[tuple, int | None], defense: str) -> list[tuple[str, float]]:
+    """The (threat, eps) cells of an evaluation job stored at a revision of its attack that a later fix changes
+    (tirl.revisions); defense: the run's own (the agent has a T with it, or with a test-time denoiser or T)."""
+    has_t = defense != "none" or job.settings.get("defense") is not None
+    return [(threat, eps) for threat, eps in job.cells
+            if (key := (job.run, job.attack, eps, threat, job.episodes, job.options)) in revisions
+            and superseding(job.attack, revisions[key], threat, has_t)]
 
 
 def dedupe(plan: Plan) -> Plan:

@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tirl.experiments.grid import NATURAL, CertifyJob, DenoiserJob, EvalJob, TrainGroup, TrainJob, config_digest
-from tirl.experiments.scheduler import superseded_cells
+from tirl.experiments.grid import (NATURAL, CertifyJob, DenoiserJob, EvalJob, TrainGroup, TrainJob, config_digest,
+                                   superseded_cells)
 from tirl.errors import UsageError
 from tirl.experiments.store import BUSY, CLAIMED, DONE, FAILED, Store, owner_id
 

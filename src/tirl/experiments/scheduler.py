@@ -13,10 +13,10 @@ from pathlib import Path
 from typing import Any
 
 from tirl.device import is_cpu
+from tirl.experiments.backends import make_backend
 from tirl.experiments.grid import (DEFENSE_PARAMS, CertifyJob, DenoiserJob, EvalJob, Log, Plan, TrainGroup, TrainJob,
-                                   ensemble_key)
+                                   ensemble_key, superseded_cells)
 from tirl.experiments.store import DONE, FAILED, Store, canonical, claim_live
-from tirl.revisions import superseding
 
 
 def register(plan: Plan, store: Store) -> None:
@@ -48,15 +48,6 @@ def record_curves(plan: Plan, store: Store) -> None:
             from tirl.run import RunDir  # torch, only where there is a curve to read
 
             store.record_curve(job.hash, RunDir(Path(job.run_dir)).curve())
-
-
-def superseded_cells(job: EvalJob, revisions: dict[tuple, int | None], defense: str) -> list[tuple[str, float]]:
-    """The (threat, eps) cells of an evaluation job stored at a revision of its attack that a later fix changes
-    (tirl.revisions); defense: the run's own (the agent has a T with it, or with a test-time denoiser or T)."""
-    has_t = defense != "none" or job.settings.get("defense") is not None
-    return [(threat, eps) for threat, eps in job.cells
-            if (key := (job.run, job.attack, eps, threat, job.episodes, job.options)) in revisions
-            and superseding(job.attack, revisions[key], threat, has_t)]
 
 
 def superseded_in(plan: Plan, revisions: dict[tuple, int | None]) -> dict[str, list[tuple[str, float]]]:
@@ -163,6 +154,17 @@ def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
             else:  # busy: another live process holds it; look again shortly
                 todo[job.hash], retry_at[job.hash] = job, time.monotonic() + 1.0
     return counts
+
+
+def run_plan(plan: Plan, db: Path | str = "tirl.db", workers: int = 1, backend: str = "local",
+             ray_address: str | None = None, log: Log = print) -> dict[str, int]:
+    """`tirl grid run`: the plan's jobs not yet done in the database at db, on a backend of `workers` made for them
+    (in Python: run_plan(expand("grids/tiny.yaml", "runs/grid"), "tirl.db", workers=2)); counts by outcome."""
+    runner = make_backend(backend, workers, ray_address)
+    try:
+        return run_grid(plan, Store(db), runner, log)
+    finally:
+        runner.close()
 
 
 def job_status(row: dict[str, Any] | None, now: float) -> str:
