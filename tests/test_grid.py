@@ -171,6 +171,7 @@ def test_sigkill_mid_grid_then_rerun_completes_without_duplicates(tmp_path):
     assert len(store.evaluations()) < CELLS
     plan = expand(grid, tmp_path / "kill")  # the orphaned workers notice their parent is gone and exit:
     wait_for(lambda: any("running (stale" in line for line in status_lines(plan, store)), "a stale claim")
+    assert any(re.search(r"train .*: checkpoint at step [1-7]00 of 800\b", line) for line in status_lines(plan, store))
     assert main(["grid", "run", str(grid), "--db", str(db), "--root", str(tmp_path / "kill"), "--workers", "2"]) == 0
     runs = store.runs()
     assert {r["status"] for r in runs} == {"done"} and all(r["steps"] == 800 for r in runs)

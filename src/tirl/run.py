@@ -191,6 +191,11 @@ class RunDir:
             return None
         return self.ckpt_root / read_json(pointer)["dir"]
 
+    def latest_step(self) -> int | None:
+        """The step of the newest complete checkpoint (None before the first)."""
+        pointer = self.ckpt_root / "latest.json"
+        return read_json(pointer)["step"] if pointer.exists() else None
+
     def save_checkpoint(self, step: int, state: dict[str, Any], replay) -> Path:
         """Write step_<N>/ completely, switch latest.json to it, then drop older checkpoints."""
         name = f"step_{step:010d}"

@@ -176,6 +176,21 @@ def job_status(row: dict[str, Any] | None, now: float) -> str:
     return row["status"]
 
 
+def progress(job: TrainJob) -> str:
+    """How far an unfinished training job's run directory got: its newest checkpoint of the step budget and its
+    last training evaluation, or nothing before the first checkpoint."""
+    if not Path(job.run_dir).exists():
+        return ""
+    from tirl.run import RunDir
+
+    run = RunDir(Path(job.run_dir))
+    step, curve = run.latest_step(), run.curve()
+    if step is None:
+        return ""
+    last = f", last evaluation {curve[-1][1]:.1f} at step {curve[-1][0]}" if curve else ""
+    return f": checkpoint at step {step} of {job.config['steps']}{last}"
+
+
 def status_lines(plan: Plan, store: Store | None) -> list[str]:
     """Counts per job kind and status, stored cells, then every job that is not done with its state."""
     states = job_states(store) if store is not None else {}
@@ -198,7 +213,8 @@ def status_lines(plan: Plan, store: Store | None) -> list[str]:
                 extra = f": {row['error']}" if state == "failed" else (
                     f" (owner {row['owner']})" if state == "running" else "")
                 details.append(f"{state.split()[0]:8} {job.label}{extra}"
-                               + (f" [{state}]" if state.startswith("running (") else ""))
+                               + (f" [{state}]" if state.startswith("running (") else "")
+                               + (progress(job) if isinstance(job, TrainJob) else ""))
         lines.append(f"{kind}: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
     cells = [(j.run, j.attack, e, t, j.episodes, j.options) for j in plan.evaluate for t, e in j.cells]
     superseded = sum(map(len, superseded_in(plan, stored).values()))
