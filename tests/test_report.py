@@ -166,11 +166,13 @@ def test_training_curves_come_from_the_database_and_name_the_seeds_that_have_one
                      and r["params"] == "{}"), key=lambda r: r["seed"])
     with sqlite3.connect(db) as raw:  # a run finished before the database kept curves, its directory gone
         raw.execute("UPDATE runs SET curve = NULL WHERE hash = ?", (first_sac["hash"],))
-    results = load_results(Store(db), ["Hopper-v5"])
+        raw.execute("UPDATE runs SET curve = '[]' WHERE env = 'Reacher-v5'")  # runs too short for an evaluation
+    results = load_results(Store(db))
     points = training_curves(results)["Hopper-v5"]["SAC"]
     assert {step: sorted(v) for step, v in points.items()} == {500: [1501.0, 1502.0, 1503.0, 1504.0],
                                                                1000: [3001.0, 3002.0, 3003.0, 3004.0]}
     assert curve_label("SAC", points) == "SAC (4 seeds)"  # the tables average 5
+    assert "Reacher-v5" not in training_curves(results)
     assert curve_label("SAC-TIRL-VQ", training_curves(results)["Hopper-v5"]["SAC-TIRL-VQ"]) == "SAC-TIRL-VQ (4 seeds)"
 
 

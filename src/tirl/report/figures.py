@@ -86,11 +86,11 @@ def training_curves(results: Results) -> dict[str, dict[str, dict[int, list[floa
     """env -> method -> step -> eval returns over seeds, from the curves the database holds."""
     curves: dict[str, dict[str, dict[int, list[float]]]] = {}
     for r in sorted(results.runs.values(), key=lambda r: r["hash"]):
-        if r["test_defense"] is not None or not r.get("curve"):  # a denoiser does not change the training
-            continue
-        points = curves.setdefault(r["env"], {}).setdefault(r["method"], {})
-        for step, mean in json.loads(r["curve"]):
-            points.setdefault(int(step), []).append(float(mean))
+        curve = json.loads(r["curve"] or "[]") if r["test_defense"] is None else []  # a denoiser: the same training
+        if curve:  # none stored, or a run too short for an evaluation
+            points = curves.setdefault(r["env"], {}).setdefault(r["method"], {})
+            for step, mean in curve:
+                points.setdefault(int(step), []).append(float(mean))
     return curves
 
 
