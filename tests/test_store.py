@@ -3,6 +3,7 @@ database made before a column was added."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import socket
@@ -196,6 +197,22 @@ def test_a_database_from_before_attack_revisions_reads_none_and_keeps_its_cells(
     store = Store(path)  # migrated on open: the old cell reads revision None (before revisions were recorded)
     store.upsert_evaluation({**cell("robust-sarsa", 0.5, 7.0), "revision": 1})
     assert [(r["eps"], r["mean"], r["revision"]) for r in store.evaluations()] == [(0.3, 10.0, None), (0.5, 7.0, 1)]
+
+
+def test_a_database_from_before_training_curves_reads_none_and_keeps_its_runs(tmp_path):
+    path = tmp_path / "old.db"
+    store = Store(path)
+    store.register_run(RUN)
+    store.claim("runs", "r1", "fixture:1")
+    store.finish("runs", "r1", "fixture:1", steps=400)
+    db = sqlite3.connect(path)
+    db.execute("ALTER TABLE runs DROP COLUMN curve")
+    db.commit()
+    db.close()
+    store = Store(path)  # migrated on open: the old run has no curve until one is recorded
+    assert [(r["hash"], r["status"], r["steps"], r["curve"]) for r in store.runs()] == [("r1", "done", 400, None)]
+    store.record_curve("r1", [[200, 10.0], [400, 12.5]])
+    assert json.loads(store.runs()[0]["curve"]) == [[200, 10.0], [400, 12.5]]
 
 
 @pytest.mark.parametrize("sigma, alpha", [(None, None), (0.2, 0.05), (0.5, 0.01)])
