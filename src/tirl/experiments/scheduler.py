@@ -42,11 +42,11 @@ def register(plan: Plan, store: Store) -> None:
 def record_curves(plan: Plan, store: Store) -> None:
     """Store the training curve of each done run of the plan that has none yet while its evals.jsonl is at hand
     (trained before the database kept curves, or by a runner that predates it)."""
+    from tirl.run import RunDir
+
     done = {r["hash"] for r in store.runs() if r["status"] == "done" and r["curve"] is None}
     for job in plan.train:
         if job.hash in done and (Path(job.run_dir) / "evals.jsonl").exists():
-            from tirl.run import RunDir  # torch, only where there is a curve to read
-
             store.record_curve(job.hash, RunDir(Path(job.run_dir)).curve())
 
 
@@ -179,8 +179,6 @@ def job_status(row: dict[str, Any] | None, now: float) -> str:
 def progress(job: TrainJob) -> str:
     """How far an unfinished training job's run directory got: its newest checkpoint of the step budget and its
     last training evaluation, or nothing before the first checkpoint."""
-    if not Path(job.run_dir).exists():
-        return ""
     from tirl.run import RunDir
 
     run = RunDir(Path(job.run_dir))
