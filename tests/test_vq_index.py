@@ -70,6 +70,8 @@ def test_index_follows_row_updates_and_keeps_voronoi_cells() -> None:
     nearest_centroid = torch.cdist(codebook.double(), centroids).argmin(1)
     assert torch.equal(torch.from_numpy(index.cell_of), nearest_centroid)
     assert index.counts.sum() == 5000
+    from_centroid = (codebook.double() - centroids[nearest_centroid]).norm(dim=1)
+    assert torch.all(from_centroid <= torch.from_numpy(index.radius)[nearest_centroid] + 1e-9)  # the radius bound holds
 
 
 def test_vq_index_stays_exact_through_kmeans_and_restarts(hopper_states: torch.Tensor) -> None:

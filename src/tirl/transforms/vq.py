@@ -10,7 +10,7 @@ The nearest-neighbour search is exact: brute force chunked over K for small code
 k-means codebooks (K >= index_min) a Voronoi-cell index (`vq_index.CodebookIndex`) that the k-means
 steps keep in step row by row; any other change to the codebook (initialize, load_state_dict, an
 in-place edit) is noticed through the tensor's version counter and rebuilds the index lazily, as
-does a 4x growth of distinct codewords (the cells are sized for them). A codebook on a CUDA device
+does a doubling of distinct codewords (the cells are sized for them). A codebook on a CUDA device
 (`--device cuda`) is searched by brute force there: the index is a CPU structure.
 """
 

@@ -7,7 +7,10 @@ cell, and a query x is answered exactly by scanning a few cells (Elkan-style bou
 1. compute |x-g|^2 for every centroid (one matmul for the batch), scan the cell of the nearest
    one, h: best distance r;
 2. any codeword in the cell of g is at least (|x-g|^2 - |x-h|^2) / (2 |g-h|) from x (the distance
-   from x to the bisector of g and h), so a cell is scanned only if that bound is below r.
+   from x to the bisector of g and h), and at least |x-g| - R_g, R_g the cell's radius (the largest
+   distance from g of any codeword filed into it since the build), so a cell is scanned only if the
+   larger of the two bounds is below r; the bisector bound is at least |g-h|/2 - |x-h|, so h's
+   neighbours are visited nearest first and the visit stops at the first with |g-h| >= 2 (|x-h| + r).
 Identical codewords (a k-means codebook initialised from fewer states than K holds many) are filed
 once: the others wait in a chain behind that representative, not scanned, until they move.
 The matmul's float32 rounding (~1e-7 (|x|^2 + |g|^2)) is covered by a slack of 1e-5 (|x|^2 + |g|^2
@@ -25,6 +28,7 @@ import torch
 
 SLACK = 1e-5  # relative rounding allowance on squared norms in the bisector test
 UNFILED, HIDDEN = -1, -2  # cell_of values: not in the index yet; a duplicate behind a filed codeword
+GROWTH = 2  # rebuild when the filed codewords have doubled: a search's cost grows with the cells' size
 FAST = {"reassoc", "contract"}  # lets the scan vectorize; not nnan/ninf: best distances start at inf
 
 
@@ -70,10 +74,12 @@ class CodebookIndex:
         self.centroid_norms = (self.centroids ** 2).sum(1)
         self.centroids64 = centroids.numpy()  # exact cell filing
         self.spacing = torch.cdist(centroids, centroids).numpy()
+        self.neighbours = np.argsort(self.spacing, axis=1).astype(np.int32)  # each centroid's, nearest first
         rows = codebook[representatives].to(torch.float32)
         hint = self._nearest_centroid_guess(rows)
         capacity = int(torch.bincount(hint, minlength=self.cells).max()) * 5 // 4 + 8
         self.counts = np.zeros(self.cells, dtype=np.int64)
+        self.radius = np.zeros(self.cells)  # an upper bound on each cell's members' distance from its centroid
         self.cell_vecs = np.zeros((self.cells, self.dim, capacity), dtype=np.float32)  # members transposed
         self.cell_ids = np.zeros((self.cells, capacity), dtype=np.int64)
         self.update(representatives, rows, hint=hint)
@@ -84,8 +90,8 @@ class CodebookIndex:
                           for part in rows.split(chunk)])
 
     def outgrown(self) -> bool:
-        """True once distinct codewords (duplicates drift apart) are 4x those the cells were sized for."""
-        return self.counts.sum() >= 4 * self.filed_at_build and self.cells < default_cells(self.cell_of.shape[0])
+        """True once distinct codewords (duplicates drift apart) are GROWTH times those the cells were sized for."""
+        return self.counts.sum() >= GROWTH * self.filed_at_build and self.cells < default_cells(self.cell_of.shape[0])
 
     def _chain_duplicates(self, codebook: torch.Tensor) -> torch.Tensor:
         """Link identical rows into chains headed by their lowest id; returns the heads.
@@ -110,8 +116,9 @@ class CodebookIndex:
         hints = np.full(ids.shape[0], -1, dtype=np.int64) if hint is None else hint.numpy().astype(np.int64)
         done = 0
         while done < ids.shape[0]:
-            done = _file(ids, rows, hints, done, self.centroids64, self.spacing, self.cell_of, self.slot_of,
-                         self.dup_prev, self.dup_next, self.counts, self.cell_vecs, self.cell_ids)
+            done = _file(ids, rows, hints, done, self.centroids64, self.spacing, self.neighbours, self.cell_of,
+                         self.slot_of, self.dup_prev, self.dup_next, self.counts, self.radius, self.cell_vecs,
+                         self.cell_ids)
             if done < ids.shape[0]:  # a cell is full: grow every cell's capacity by half and carry on
                 self.cell_vecs = _grow(self.cell_vecs, axis=2)
                 self.cell_ids = _grow(self.cell_ids, axis=1)
@@ -122,8 +129,8 @@ class CodebookIndex:
         d2 = torch.addmm(self.centroid_norms, x, self.centroids.T, alpha=-2.0)
         d2 += (x * x).sum(1, keepdim=True)
         out = np.empty(x.shape[0], dtype=np.int64)
-        _search(x.numpy(), d2.numpy(), self.centroid_norms.numpy(), self.spacing, self.counts, self.cell_vecs,
-                self.cell_ids, out)
+        _search(x.numpy(), d2.numpy(), self.centroid_norms.numpy(), self.spacing, self.neighbours, self.counts,
+                self.radius, self.cell_vecs, self.cell_ids, out)
         return torch.from_numpy(out)
 
 
@@ -159,25 +166,27 @@ def _row_hashes(bits):
 
 
 @numba.njit(cache=True)
-def _nearest_centroid(v, old, centroids, spacing) -> int:
-    """The exact nearest centroid of v (float64). From a start cell g (its old one, or a guess) only
-    centroids within 2 |v-g| of g can be nearer (triangle inequality), so only those are compared."""
+def _nearest_centroid(v, old, centroids, spacing, neighbours):
+    """The exact nearest centroid of v and its squared distance (float64). From a start cell g (its old
+    one, or a guess) only centroids within 2 |v-g| of g can be nearer (triangle inequality), so only those
+    are compared, nearest first."""
     if old < 0:
         best, best_d = 0, np.inf
         for g in range(centroids.shape[0]):
             d = _d2(v, centroids[g])
             if d < best_d:
                 best, best_d = g, d
-        return best
+        return best, best_d
     best, best_d = old, _d2(v, centroids[old])
     reach = 2.0 * math.sqrt(best_d)
-    row = spacing[old]
-    for h in range(row.shape[0]):
-        if row[h] < reach and h != old:
-            d = _d2(v, centroids[h])
-            if d < best_d:
-                best, best_d = h, d
-    return best
+    for t in range(1, neighbours.shape[1]):  # old's neighbours, nearest first
+        h = neighbours[old, t]
+        if spacing[old, h] >= reach:
+            break
+        d = _d2(v, centroids[h])
+        if d < best_d:
+            best, best_d = h, d
+    return best, best_d
 
 
 @numba.njit(cache=True)
@@ -213,14 +222,14 @@ def _unfile(i, cell_of, slot_of, dup_prev, dup_next, counts, cell_vecs, cell_ids
 
 
 @numba.njit(cache=True)
-def _file(ids, rows, hints, start, centroids, spacing, cell_of, slot_of, dup_prev, dup_next, counts, cell_vecs,
-          cell_ids) -> int:
+def _file(ids, rows, hints, start, centroids, spacing, neighbours, cell_of, slot_of, dup_prev, dup_next, counts,
+          radius, cell_vecs, cell_ids) -> int:
     """Move codewords ids[start:] to their rows' Voronoi cells; returns where it stopped (a full cell)."""
     cap = cell_ids.shape[1]
     for n in range(start, ids.shape[0]):
         i, v = ids[n], rows[n]
         old = cell_of[i] if dup_next[i] < 0 else UNFILED  # a chain head leaves its chain behind
-        g = _nearest_centroid(v, cell_of[i] if cell_of[i] >= 0 else hints[n], centroids, spacing)
+        g, d2 = _nearest_centroid(v, cell_of[i] if cell_of[i] >= 0 else hints[n], centroids, spacing, neighbours)
         if g != old:
             if counts[g] == cap:
                 return n
@@ -230,6 +239,7 @@ def _file(ids, rows, hints, start, centroids, spacing, cell_of, slot_of, dup_pre
             cell_ids[g, counts[g]] = i
             counts[g] += 1
         cell_vecs[g, :, slot_of[i]] = v
+        radius[g] = max(radius[g], math.sqrt(d2))
     return ids.shape[0]
 
 
@@ -251,19 +261,10 @@ def _scan(x, g, counts, cell_vecs, cell_ids, best_d2, best_i):
 
 
 @numba.njit(cache=True)
-def _bisector_gap(row, h, x2, centroid_norms, spacing_h):
-    """(|x-g|^2 - |x-h|^2 - slack) / (2 |g-h|) for every centroid g: the bisector bound, g = h excluded."""
-    gap = np.empty(row.shape[0])
-    for g in range(row.shape[0]):
-        slack = SLACK * (2.0 * x2 + 4.0 * row[g] + centroid_norms[g] + centroid_norms[h] + 1e-3)
-        gap[g] = (np.float64(row[g]) - row[h] - slack) / (2.0 * spacing_h[g] + 1e-30)
-    gap[h] = np.inf
-    return gap
-
-
-@numba.njit(cache=True)
-def _search(queries, d2, centroid_norms, spacing, counts, cell_vecs, cell_ids, out) -> None:
+def _search(queries, d2, centroid_norms, spacing, neighbours, counts, radius, cell_vecs, cell_ids, out) -> None:
     """out[q] = exact nearest codeword id of queries[q], given d2[q, g] = |x - g|^2 (module docstring)."""
+    bound = np.empty(d2.shape[1])  # the cells still in question and their lower bounds
+    cand = np.empty(d2.shape[1], dtype=np.int64)
     for q in range(queries.shape[0]):
         x, row = queries[q], d2[q]
         h = int(np.argmin(row))
@@ -271,11 +272,26 @@ def _search(queries, d2, centroid_norms, spacing, counts, cell_vecs, cell_ids, o
         for k in range(x.shape[0]):
             x2 += np.float64(x[k]) * x[k]
         best_d2, best_i = _scan(x, h, counts, cell_vecs, cell_ids, np.float32(np.inf), -1)
-        gap = _bisector_gap(row, h, x2, centroid_norms, spacing[h])
-        candidates = np.nonzero(gap < math.sqrt(best_d2))[0]  # under the first r; r only shrinks
-        for g in candidates[np.argsort(gap[candidates])]:  # most promising first: r falls fast
-            if gap[g] >= math.sqrt(best_d2):
+        r, rh = math.sqrt(best_d2), np.float64(row[h])  # r only shrinks: what fails it now fails it later
+        reach = 2.0 * (math.sqrt(rh + SLACK * (2.0 * x2 + 4.0 * rh + 2.0 * centroid_norms[h] + 1e-3)) + r)
+        m = 0
+        for t in range(1, neighbours.shape[1]):
+            g = neighbours[h, t]
+            if spacing[h, g] > reach * (1.0 + SLACK):
                 break
-            if counts[g] > 0:
-                best_d2, best_i = _scan(x, g, counts, cell_vecs, cell_ids, best_d2, best_i)
+            if counts[g] == 0:
+                continue
+            rg = np.float64(row[g])
+            slack = SLACK * (2.0 * x2 + 4.0 * rg + centroid_norms[g] + centroid_norms[h] + 1e-3)
+            b = (rg - rh - slack) / (2.0 * spacing[h, g] + 1e-30)
+            if b < r:
+                b = max(b, math.sqrt(max(rg - slack, 0.0)) - radius[g])
+            if b < r:
+                bound[m], cand[m] = b, g
+                m += 1
+        order = np.argsort(bound[:m])  # most promising first: r falls fast
+        for t in order:
+            if bound[t] >= math.sqrt(best_d2):
+                break
+            best_d2, best_i = _scan(x, cand[t], counts, cell_vecs, cell_ids, best_d2, best_i)
         out[q] = best_i
