@@ -127,17 +127,17 @@ class VQ(Transform):
         s = s.detach().reshape(-1, self.dim)
         idx = self.nearest(s)
         err = ((self.codebook[idx] - s) ** 2).sum(1)
-        self._count_usage(idx)
+        codes, inverse, n = torch.unique(idx, return_inverse=True, return_counts=True)
+        self._count_usage(codes, n.to(self.usage.dtype))
         self.steps += 1
         if self.mode == "kmeans":
-            self._kmeans_step(s, idx)
+            self._kmeans_step(s, codes, inverse, n.to(s.dtype))
             if int(self.steps) % self.restart_every == 0:
                 self._restart_dead(s, err)
         return {"vq/quantization_mse": float(err.mean()), **self.usage_stats()}
 
-    def _kmeans_step(self, s: torch.Tensor, idx: torch.Tensor) -> None:
-        codes, inverse = torch.unique(idx, return_inverse=True)
-        n = torch.bincount(inverse, minlength=codes.shape[0]).to(s.dtype)
+    def _kmeans_step(self, s: torch.Tensor, codes: torch.Tensor, inverse: torch.Tensor, n: torch.Tensor) -> None:
+        """Move each used codeword codes[j] towards the mean of its n[j] batch states (inverse: each state's j)."""
         means = s.new_zeros(codes.shape[0], self.dim).index_add_(0, inverse, s) / n[:, None]
         counts = torch.clamp(self.counts[codes] + n, max=self.count_cap)
         self.counts[codes] = counts
@@ -160,10 +160,8 @@ class VQ(Transform):
         self.usage.zero_()
         self._usage_sums, self._usage_version = (0.0, 0, 0.0), self.usage._version
 
-    def _count_usage(self, idx: torch.Tensor) -> None:
-        """usage[idx] += 1, updating the sums behind `usage_stats` for the touched codewords only."""
-        codes, n = torch.unique(idx, return_counts=True)
-        n = n.to(self.usage.dtype)
+    def _count_usage(self, codes: torch.Tensor, n: torch.Tensor) -> None:
+        """usage[codes] += n, updating the sums behind `usage_stats` for the touched codewords only."""
         old = self.usage[codes]
         in_step = self._usage_version == self.usage._version
         self.usage.index_add_(0, codes, n)
