@@ -311,7 +311,19 @@ def test_worst_of_is_its_own_column_and_the_summary_quotes_it(tmp_path):
     assert sac["Worst-of"] == "612 ± 8" and float(sac["Worst"].strip("*").split(" ± ")[0]) > 612  # 0.2 x natural
     assert "Worst-of" not in table_lines(text, "Hopper-v5, gray-box, eps = 0.075, 2 episodes")[0]
     summary = {row[0]: row for row in table_lines(text, "Hopper-v5, eps = 0.075, 2 episodes")[1:]}
-    assert summary["SAC"][6:8] == ["612 ± 8", "worst-of"]
+    assert summary["SAC"][6:8] == ["612 ± 8", "paired, 4 attacks (worst-of among them)"]
+
+
+def test_worst_of_all_is_never_above_an_attack_the_per_state_worst_of_does_not_beat(tmp_path):
+    """A per-state worst-of weaker than the paper's attacks does not lift Worst of all: per episode the lowest over
+    every attack, the worst-of among them."""
+    store = Store(fixed_database(tmp_path))
+    add_cells(store, "none", "worst-of", "white", 0.075, 0.99)
+    text = render(load_results(store, ["Hopper-v5"]), "md")
+    header, *rows = table_lines(text, "Hopper-v5, white-box, eps = 0.075, 2 episodes")
+    sac = dict(zip(header, rows[0]))
+    summary = {row[0]: row for row in table_lines(text, "Hopper-v5, eps = 0.075, 2 episodes")[1:]}
+    assert summary["SAC"][6].strip("‡") == sac["Worst (paired)"].strip("*‡") != sac["Worst-of"]
 
 
 @pytest.mark.parametrize("fractions", [(0.2, 0.3, 0.4), (0.3, 0.2, 0.4), (0.4, 0.3, 0.2)])
@@ -325,7 +337,7 @@ def test_the_summary_quotes_the_lowest_of_the_worst_of_judges(tmp_path, fraction
     beyond = text.split("Beyond the paper")[1].split("\n\n")[1].splitlines()
     assert beyond[0].startswith("| Method | Worst-of (look-ahead) | Worst-of (rollout) |")  # beside the searches
     summary = {row[0]: row for row in table_lines(text, "Hopper-v5, eps = 0.075, 2 episodes")[1:]}
-    assert summary["SAC"][6:8] == ["612 ± 8", " or ".join(judges)]  # 0.2 x natural, whichever judge
+    assert summary["SAC"][6:8] == ["612 ± 8", f"paired, 6 attacks ({', '.join(judges)} among them)"]  # 0.2 x natural
 
 
 def test_a_setting_where_only_attacks_beyond_the_papers_ran_gets_a_table_of_its_own(tmp_path):

@@ -64,13 +64,12 @@ def summaries(results: Results, cells: dict[Setting, dict[str, dict[str, Cell]]]
                 mine[f"average-{threat}"] = row["average"]
                 if any(full[c].superseded for c in row if c in full):
                     stale.setdefault(method, set()).add(f"average-{threat}")
-                if threat == "white":
-                    worst_of = [c for c in PER_STATE_WORST if c in attacks[run]]
-                    mine["worst-of-all-white"] = (min(full[c].mean for c in worst_of) if worst_of
-                                                  else paired_worst(full, attacks[run]))
-                    source = " or ".join(worst_of) if worst_of else f"paired, {len(attacks[run])} attacks"
-                    worst_from.setdefault(method, set()).add(source)
-                    if any(full[c].superseded for c in worst_of or attacks[run]):
+                if threat == "white":  # per episode the lowest return over every attack, the per-state worst-of too
+                    mine["worst-of-all-white"] = paired_worst(full, attacks[run])
+                    per_state = [c for c in PER_STATE_WORST if c in attacks[run]]
+                    with_them = f" ({', '.join(per_state)} among them)" if per_state else ""
+                    worst_from.setdefault(method, set()).add(f"paired, {len(attacks[run])} attacks{with_them}")
+                    if any(full[c].superseded for c in attacks[run]):
                         stale.setdefault(method, set()).add("worst-of-all-white")
         rows = by_method(results, per_run)
         runs = row_runs(results, per_run)
