@@ -25,6 +25,7 @@ from tirl.agent import atla
 from tirl.agent.replay import ReplayBuffer
 from tirl.agent.sa import SARegularizer, actor_regularizer, validate_settings
 from tirl.agent.sac import SAC
+from tirl.allocator import keep_freed_memory
 from tirl.device import rng_state, set_rng_state
 from tirl.envs import make_env
 from tirl.errors import NonFiniteObservation, UsageError
@@ -194,6 +195,7 @@ class Trainer:
         """Open the TensorBoard writer, the progress bar and the first episode (a start or a resume)."""
         from torch.utils.tensorboard import SummaryWriter
 
+        keep_freed_memory()
         cfg = self.config
         self.writer = SummaryWriter(str(self.run.path / "tb"), purge_step=self.step)
         self.obs, _ = self.env.reset(seed=cfg.seed + self.episodes)
