@@ -26,6 +26,7 @@ from tirl.experiments.grid import config_digest, digest
 from tirl.experiments.store import Store, canonical
 from tirl.report import curve_label, load_results, render, training_curves
 from tirl.report import summary as verdict
+from tirl.report.tables import Intervals
 from tirl.presets import PRESETS
 from tirl.run import TrainConfig
 from tirl.stats import improvement_probability, iqm_cis, mean_cis
@@ -149,6 +150,19 @@ def test_the_bootstrap_ci_iqm_and_improvement_probability_against_hand_computed_
         assert iqm_cis([seeds])[0][0] == pytest.approx(metrics.aggregate_iqm(np.array(seeds)[:, None]))
     assert improvement_probability([1, 2, 3], [2, 2, 0]) == pytest.approx(6 / 9)  # 5 wins and 2 ties of 9 pairs
     assert mean_cis([[0, 0, 0, 0, 10]]) == mean_cis([[0, 0, 0, 0, 10]])  # seeded: the same CI every time
+
+
+def test_two_seeds_get_no_ci_and_no_verdict_since_their_bootstrap_interval_is_only_their_range():
+    assert mean_cis([[10.0, 30.0]]) == [(10.0, 30.0)]  # resampled means: 10, 20 or 30, nothing else
+    assert mean_cis([[10.0, 20.0, 60.0]]) == [(10.0, 60.0)]  # all three draws one seed: p = 1/27 > 2.5%
+    (low, high), = mean_cis([[10.0, 20.0, 30.0, 60.0]])
+    assert 10.0 < low and high < 60.0  # 1/256 < 2.5%: four seeds' CI lies inside their range
+    intervals = Intervals([(10.0, 30.0), (1.0, 2.0), (50.0, 60.0, 70.0), (1.0, 2.0, 3.0)])
+    assert intervals.of([10.0, 30.0]) is None and intervals.of([50.0, 60.0, 70.0]) is not None
+    assert verdict.clears([50.0, 60.0, 70.0], [1.0, 2.0], intervals) == "n/a (2 seeds)"
+    assert verdict.clears([10.0, 30.0], [1.0, 2.0, 3.0], intervals) == "n/a (2 seeds)"
+    assert verdict.clears([50.0, 60.0, 70.0], [1.0, 2.0, 3.0], intervals) == "yes"
+    assert verdict.clears([1.0, 2.0, 3.0], [50.0, 60.0, 70.0], intervals) == "no"
 
 
 def test_report_writes_plots(tmp_path):
@@ -433,7 +447,7 @@ def test_the_verdict_names_the_defenses_whose_ci_clears_sac_at_the_papers_budget
     average, worst = line.split("; by Worst of all, ")
     above = [m for m, verdict in summary.items() if verdict == "average: yes, worst: yes"]
     assert above == ["SAC-TIRL-BDR (bin_width=0.1)", "SAC-TIRL-VQ"]  # the fixture's two
-    assert average.startswith("- **Hopper-v5** at the paper's 1e3 steps: by the paper's protocol, above SAC: ")
+    assert average.startswith("- **Hopper-v5** at the paper's 1e3 steps: by the paper's protocol, above SAC, 2 of 3: ")
     for method in above:  # each quoted with the CI of the report's CI table, against SAC's
         assert f"{method} " in average and f"{average_ci[method]} against SAC " in average
         assert f"{average_ci['SAC']}" in average and f"{method} " in worst

@@ -15,6 +15,10 @@ import numpy as np
 SEED = 0
 RESAMPLES = 2000
 CONFIDENCE = 0.95
+# The fewest seeds a CI is given for. Over n <= 3 seeds the percentile bootstrap returns their range (one
+# seed's value fills all n draws with probability n^-n, above 2.5%), so two rows' CIs apart means every seed of
+# one above every seed of the other: chance alone does that 1 time in 6 with two seeds a side, 1 in 20 with three.
+MIN_CI_SEEDS = 3
 Interval = tuple[float, float]
 
 

@@ -20,6 +20,7 @@ from tirl.report.rows import (Cells, Rows, beyond_cells, by_method, columns_of, 
 from tirl.report.summary import Summary, summaries, summary_blocks
 from tirl.report.tables import (Block, Heading, Intervals, TRAIN_COST, Table, cell_digits, ci_cells, format_cell,
                                 quoted_cells, score_cells, separated_best, stats_cells)
+from tirl.stats import MIN_CI_SEEDS
 from tirl.table import LABELS, ORDER, bold_cells, column_rank, digits_for
 
 SCORE_TITLE = ("Results (mean ± std over seeds; bold: the column's best, where its 95% CI lies above every other "
@@ -93,7 +94,7 @@ def setting_blocks(report: Report, setting: Setting, paper: bool) -> list[Block]
         note = f"The paper, {quoted.name} ({protocol(setting.env)}; its numbers, not ours{scope}):"
         blocks.append(Table("paper", title, note, quoted_cells(quoted.rows), quotable, digits,
                             bold_cells(quoted.rows, quotable)))
-    if any(len(cells[NATURAL]) > 1 for cells in rows.values()):  # a CI needs two seeds or more
+    if any(len(cells[NATURAL]) >= MIN_CI_SEEDS for cells in rows.values()):
         references = {label[m]: label[s] for m, s in sac_references(results, report.complete[setting]).items()}
         stats = stats_cells(rows, references, intervals)
         blocks += [Table("ci", title, CI_NOTE, ci_cells(rows, intervals), columns, digits),
@@ -116,7 +117,7 @@ def search_blocks(report: Report, setting: Setting) -> list[Block]:
     blocks: list[Block] = [Heading(setting.heading, 3), Table("search", setting.heading, SEARCH_NOTE, scores,
                                                                columns_of(rows), digits,
                                                                separated_best(rows, report.intervals))]
-    if any(len(cells[NATURAL]) > 1 for cells in rows.values()):
+    if any(len(cells[NATURAL]) >= MIN_CI_SEEDS for cells in rows.values()):
         blocks.append(Table("ci", setting.heading, CI_NOTE, ci_cells(rows, report.intervals), columns_of(rows),
                             digits))
     return blocks

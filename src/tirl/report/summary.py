@@ -15,7 +15,7 @@ from tirl.report.results import Cell, NATURAL, PER_STATE_WORST, Results, Setting
 from tirl.report.rows import (Cells, Rows, SUPERSEDED, by_method, every_attack, mark, row_runs, sac_references,
                               superseded_note)
 from tirl.report.tables import Block, Heading, Intervals, Table, cell_digits
-from tirl.stats import separated
+from tirl.stats import MIN_CI_SEEDS, separated
 from tirl.table import digits_for, seed_score
 
 
@@ -88,7 +88,8 @@ def clears(values: list[float] | None, reference: list[float] | None, intervals:
         return "–"
     ours, theirs = intervals.of(values), intervals.of(reference)
     if ours is None or theirs is None:
-        return "n/a (1 seed)"
+        fewest = min(len(values), len(reference))
+        return f"n/a ({fewest} seed{'s' if fewest > 1 else ''})"
     return "yes" if separated(ours, theirs) else "no"
 
 
@@ -122,7 +123,9 @@ SUMMARY_NOTE = ("Average: Natural and the paper's five attacks, as the paper. Wo
 VERDICT_TITLE = "Verdict at the paper's training budget"
 VERDICT_NOTE = ("Per environment, each defense trained for the paper's steps against the SAC row trained alike: "
                 "above SAC where its 95% CI (in brackets) lies wholly above SAC's, on the paper's protocol (gray-box "
-                "Average) and on Worst of all (white-box); rows of one seed have no CI and cannot say.")
+                f"Average) and on Worst of all (white-box); rows of fewer than {MIN_CI_SEEDS} seeds (theirs or SAC's) "
+                "have no CI and cannot say (over two or three seeds the CI is their range: two seeds a side lie apart "
+                "by chance 1 time in 6, three 1 in 20).")
 MEASURES = (("the paper's protocol", "average-gray"), ("Worst of all", "worst-of-all-white"))
 
 
@@ -137,14 +140,14 @@ def with_ci(summary: Summary, method: str, column: str, intervals: Intervals, di
 
 
 def verdict_clause(summary: Summary, defenses: list[str], column: str, intervals: Intervals, digits: int) -> str:
-    """On one measure: every defense above its SAC row, each with its CI and SAC's, else none of how many, with
-    the best of them; and how many rows have one seed (no CI)."""
+    """On one measure: the defenses above their SAC rows, of how many judged (each with its CI and SAC's), else
+    none of how many, with the best of them; and how many rows have too few seeds for a CI."""
     have = [m for m in defenses if column in summary.rows[m] and column in summary.rows[summary.references[m]]]
     said = {m: clears(summary.rows[m][column], summary.rows[summary.references[m]][column], intervals) for m in have}
     judged = [m for m in have if said[m] in ("yes", "no")]
-    single = len(have) - len(judged)
+    few, fewer = len(have) - len(judged), f"fewer than {MIN_CI_SEEDS} seeds"
     if not judged:
-        return f"{single} defense{'s' if single != 1 else ''} of one seed, no CI" if single else "not run"
+        return f"{few} defense{'s' if few != 1 else ''} of {fewer}, no CI" if few else "not run"
 
     def against(m: str) -> str:
         return f"{with_ci(summary, m, column, intervals, digits)} against " \
@@ -152,11 +155,11 @@ def verdict_clause(summary: Summary, defenses: list[str], column: str, intervals
 
     above = [m for m in judged if said[m] == "yes"]
     if above:
-        text = "above SAC: " + "; ".join(against(m) for m in above)
+        text = f"above SAC, {len(above)} of {len(judged)}: " + "; ".join(against(m) for m in above)
     else:
         best = max(judged, key=lambda m: float(np.mean(summary.rows[m][column])))
         text = f"none of {len(judged)} above SAC (best: {against(best)})"
-    return text + (f"; {single} more of one seed" if single else "")
+    return text + (f"; {few} more of {fewer}" if few else "")
 
 
 def verdict_line(summary: Summary, intervals: Intervals) -> str:

@@ -12,7 +12,7 @@ import numpy as np
 
 from tirl.report.results import WORST_PAIRED
 from tirl.report.rows import Cells, Rows, columns_of
-from tirl.stats import improvement_probability, iqm_cis, mean_cis, separated
+from tirl.stats import MIN_CI_SEEDS, improvement_probability, iqm_cis, mean_cis, separated
 from tirl.table import digits_for, format_score, seed_score
 
 TRAIN_COST = "train_h"
@@ -26,11 +26,12 @@ REPORT_LABELS = {TRAIN_COST: "Train (h / 1e6 steps)", "steps": "Steps", "seeds":
 
 
 class Intervals:
-    """The 95% CIs of the mean (and IQMs) of every multi-seed cell of a report, computed in one rliable call per
-    seed count (one bootstrap over a matrix of all cells: fast, and the same cell gets the same CI in every table)."""
+    """The 95% CIs of the mean (and IQMs) of every cell of MIN_CI_SEEDS seeds or more of a report, computed in one
+    rliable call per seed count (one bootstrap over a matrix of all cells: fast, and the same cell gets the same CI
+    in every table)."""
 
     def __init__(self, samples: Iterable[tuple[float, ...]]):
-        unique = sorted({tuple(s) for s in samples if len(s) > 1})
+        unique = sorted({tuple(s) for s in samples if len(s) >= MIN_CI_SEEDS})
         self.mean: dict[tuple[float, ...], tuple[float, float]] = {}
         self.iqm: dict[tuple[float, ...], tuple[float, float, float]] = {}
         for n in sorted({len(s) for s in unique}):
@@ -59,8 +60,8 @@ def ci_cells(rows: Rows, intervals: Intervals) -> Cells:
 
 
 def separated_best(rows: Rows, intervals: Intervals) -> set[tuple[str, str]]:
-    """(method, column) of each column's best mean whose CI lies above every other row's CI (a single seed's
-    value counts as a point)."""
+    """(method, column) of each column's best mean whose CI lies above every other row's CI (the mean of a row
+    with too few seeds for a CI counts as a point)."""
     bold = set()
     for column in columns_of(rows):
         means = {m: float(np.mean(cells[column])) for m, cells in rows.items() if column in cells}
