@@ -418,12 +418,15 @@ def summarized(spec: dict[str, Any], runs: list[dict[str, Any]]) -> dict[str, An
 
 
 def measure(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
-    """All runs, repeats interleaved so drift in machine load hits every configuration alike (--concurrent:
-    a repeat's configurations all at once)."""
+    """All runs, repeats interleaved and each repeat's order rotated by one, so drift in machine load and the
+    slow first process of a run (seen on the AMD EPYC) hit every configuration alike (--concurrent: a repeat's
+    configurations all at once)."""
     todo = specs(args)
     runs: dict[str, list[dict[str, Any]]] = {label: [] for label in todo}
     for r in range(args.repeats):
-        for group in [todo] if args.concurrent else [{label: spec} for label, spec in todo.items()]:
+        first = r % len(todo)
+        order = list(todo)[first:] + list(todo)[:first]
+        for group in [todo] if args.concurrent else [{label: todo[label]} for label in order]:
             for label, res in run_group(group).items():
                 runs[label].append(res)
                 print(f"  [{r + 1}/{args.repeats}] {label:<24} {res['steps_per_s']:8.1f} steps/s  "
