@@ -2,8 +2,10 @@
 per update of tirl's update against variants, interleaved in one process, and a torch.profiler table.
 
 Variants, each on its own agent built from the same seed and fed the same batches:
-  tirl       SAC.update as shipped (in-place ReLU, fused Adam, foreach Polyak, no host syncs)
+  tirl       SAC.update as shipped (in-place ReLU, one-output heads as a product and a sum, fused Adam,
+             foreach Polyak, no host syncs)
   relu-copy  the same with an out-of-place ReLU (tirl before issue 26.2)
+  head-bmm   the same with the critics' one-output heads as a batched GEMM (tirl before 2026-12-22)
   compiled   torch.compile (inductor, CPU) of SAC.update (--compile; tens of seconds to compile)
 CPU seconds (time.process_time) rather than wall time, so the ratios hold on a loaded machine.
 
@@ -37,6 +39,18 @@ def relu_copy_forward(self: networks.EnsembleMLP, x: torch.Tensor, detach: bool 
     return self.layers[-1](x, detach, members)
 
 
+def head_bmm_forward(self: networks.EnsembleLinear, x: torch.Tensor, detach: bool = False,
+                     members: torch.Tensor | None = None) -> torch.Tensor:
+    """EnsembleLinear.forward with every layer, one-output heads included, as one batched GEMM."""
+    w, b = (self.weight.detach(), self.bias.detach()) if detach else (self.weight, self.bias)
+    if members is not None:
+        w, b = w[members], b[members]
+    return torch.baddbmm(b, x, w)
+
+
+Patches = dict[tuple[type, str], Callable]
+
+
 def agent(members: int) -> SAC:
     """A fresh SAC for `members` ensemble members, always from seed 0."""
     torch.manual_seed(0)
@@ -51,18 +65,22 @@ def batches(members: int, n: int = 8) -> list[tuple[torch.Tensor, ...]]:
              (torch.rand(members, BATCH, generator=g) < 0.01).float()) for _ in range(n)]
 
 
-def variants(members: int, compiled: bool) -> dict[str, tuple[Callable, Callable | None]]:
-    """Each variant's update function and the EnsembleMLP.forward it runs with (None: the shipped one)."""
-    out = {"tirl": (agent(members).update, None), "relu-copy": (agent(members).update, relu_copy_forward)}
+def variants(members: int, compiled: bool) -> dict[str, tuple[Callable, Patches]]:
+    """Each variant's update function and the methods it replaces while it runs ({}: as shipped)."""
+    out: dict[str, tuple[Callable, Patches]] = {
+        "tirl": (agent(members).update, {}),
+        "relu-copy": (agent(members).update, {(networks.EnsembleMLP, "forward"): relu_copy_forward}),
+        "head-bmm": (agent(members).update, {(networks.EnsembleLinear, "forward"): head_bmm_forward})}
     if compiled:
-        out["compiled"] = (torch.compile(agent(members).update), None)
+        out["compiled"] = (torch.compile(agent(members).update), {})
     return out
 
 
-def cpu_ms(update: Callable, data: list, forward: Callable | None, n: int) -> float:
-    """CPU milliseconds per update over n updates, with EnsembleMLP.forward set to forward."""
-    shipped = networks.EnsembleMLP.forward
-    networks.EnsembleMLP.forward = forward or shipped
+def cpu_ms(update: Callable, data: list, patches: Patches, n: int) -> float:
+    """CPU milliseconds per update over n updates, with the patched methods in place."""
+    shipped = {key: getattr(*key) for key in patches}
+    for (cls, name), fn in patches.items():
+        setattr(cls, name, fn)
     try:
         update(*data[0])
         t0 = time.process_time()
@@ -70,18 +88,19 @@ def cpu_ms(update: Callable, data: list, forward: Callable | None, n: int) -> fl
             update(*data[i % len(data)])
         return 1000 * (time.process_time() - t0) / n
     finally:
-        networks.EnsembleMLP.forward = shipped
+        for (cls, name), fn in shipped.items():
+            setattr(cls, name, fn)
 
 
 def compare(members: int, rounds: int, n: int, compiled: bool) -> None:
     """Interleaved rounds of every variant; median and best CPU ms per update, ratio to tirl."""
     data, todo = batches(members), variants(members, compiled)
-    for update, forward in todo.values():  # warm-up (and compilation) outside the timed rounds
-        cpu_ms(update, data, forward, 3)
+    for update, patches in todo.values():  # warm-up (and compilation) outside the timed rounds
+        cpu_ms(update, data, patches, 3)
     times: dict[str, list[float]] = {name: [] for name in todo}
     for _ in range(rounds):
-        for name, (update, forward) in todo.items():
-            times[name].append(cpu_ms(update, data, forward, n))
+        for name, (update, patches) in todo.items():
+            times[name].append(cpu_ms(update, data, patches, n))
     base = statistics.median(times["tirl"])
     for name, ts in times.items():
         print(f"E={members:<3} {name:<10} median {statistics.median(ts):7.2f} ms  best {min(ts):7.2f} ms  "
@@ -94,9 +113,9 @@ def profile(members: int, n: int) -> None:
     from torch.profiler import profile as record
 
     update, data = agent(members).update, batches(members)
-    cpu_ms(update, data, None, 5)
+    cpu_ms(update, data, {}, 5)
     with record(activities=[ProfilerActivity.CPU]) as prof:
-        cpu_ms(update, data, None, n)
+        cpu_ms(update, data, {}, n)
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=25))
 
 

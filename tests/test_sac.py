@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from tirl.agent.networks import Actor
+from tirl.agent.networks import Actor, EnsembleLinear
 from tirl.agent.sac import SAC
 from tirl.transforms import BDR, VQ, Identity
 
@@ -29,6 +29,26 @@ def test_update_shapes_and_finite_losses(transform, E: int) -> None:
     assert all(v.shape == (E,) and torch.isfinite(v).all() for v in metrics.values())  # each member's own
     assert agent.act(torch.randn(E, 7, 5), deterministic=True).shape == (E, 7, 2)
     assert agent.critic(torch.randn(E, 7, 5), torch.randn(E, 7, 2)).shape == (E, 2, 7)
+
+
+@pytest.mark.parametrize("out_features", [1, 6, 256])  # the critics' head (no GEMM), the actor's, a hidden layer
+@pytest.mark.parametrize("members", [None, [2, 0]])
+def test_ensemble_linear_is_each_members_affine_map(out_features: int, members: list[int] | None) -> None:
+    """Output and every gradient match x @ W_e + b_e member by member, whichever kernel computes the layer."""
+    torch.manual_seed(0)
+    layer = EnsembleLinear(3, 256, out_features)
+    chosen = list(range(3)) if members is None else members
+    x = torch.randn(len(chosen), 64, 256, requires_grad=True)
+    y = layer(x, members=None if members is None else torch.tensor(members))
+    g = torch.randn_like(y)
+    y.backward(g)
+    x_ref = x.detach().clone().requires_grad_()
+    w, b = layer.weight.detach().clone().requires_grad_(), layer.bias.detach().clone().requires_grad_()
+    ref = torch.stack([x_ref[i] @ w[e] + b[e] for i, e in enumerate(chosen)])
+    ref.backward(g)
+    assert y.shape == (len(chosen), 64, out_features)
+    for got, want in [(y, ref), (x.grad, x_ref.grad), (layer.weight.grad, w.grad), (layer.bias.grad, b.grad)]:
+        assert torch.allclose(got, want, atol=1e-4, rtol=1e-4)
 
 
 def test_tanh_gaussian_log_prob_matches_change_of_variables() -> None:

@@ -13,7 +13,7 @@ LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
 class EnsembleLinear(nn.Module):
     """E independent linear layers: (E, B, in) -> (E, B, out), initialised like nn.Linear; `members` (indices)
-    runs only those members' layers on an (E', B, in) batch."""
+    runs only those members' layers on an (E', B, in) batch. One-output layers skip the batched GEMM."""
 
     def __init__(self, ensemble: int, in_features: int, out_features: int):
         super().__init__()
@@ -25,6 +25,8 @@ class EnsembleLinear(nn.Module):
         w, b = (self.weight.detach(), self.bias.detach()) if detach else (self.weight, self.bias)
         if members is not None:
             w, b = w[members], b[members]
+        if w.shape[-1] == 1:  # a one-output head (the critics'): a product and a sum, 2-4x faster than
+            return (x * w.transpose(1, 2)).sum(-1, keepdim=True) + b  # MKL's batched GEMM at N = 1
         return torch.baddbmm(b, x, w)
 
 
