@@ -23,6 +23,7 @@ from tirl.experiments.grid import expand, grid_blocks, parse_seeds, parse_set
 from tirl.experiments.jobs import run_job
 from tirl.experiments.scheduler import run_grid, status_lines
 from tirl.experiments.store import Store
+from tirl.report.results import load_results
 from tirl.run import RunDir
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -143,6 +144,41 @@ def test_cells_a_fix_supersedes_are_recomputed_where_the_run_is_at_hand_and_the_
     assert sorted(r["run"] for r in kept) == sorted(bdr) and all(r["revision"] is None for r in kept)
     assert main(["grid", "run", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
     assert "16 already done" in capsys.readouterr().out and len(Store(db).superseded_evaluations()) == 2
+
+
+def test_retrain_lost_trains_a_run_whose_directory_is_gone_again_and_redoes_its_cells(local, tmp_path, capsys):
+    db = tmp_path / "lost.db"
+    with sqlite3.connect(local) as source, sqlite3.connect(db) as copy:
+        source.backup(copy)
+        lost = copy.execute("SELECT hash FROM runs ORDER BY hash LIMIT 1").fetchone()[0]
+        copy.execute("UPDATE runs SET run_dir = ?, checkpoint = ? WHERE hash = ?",  # as on a machine without it
+                     (str(tmp_path / "gone"), str(tmp_path / "gone" / "checkpoints"), lost))
+    before = {(r["run"], r["attack"]): r for r in Store(db).evaluations()}
+    assert main(["grid", "status", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
+    assert "finished runs whose directories are gone: 1 (" in capsys.readouterr().out
+    assert main(["grid", "run", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
+    assert "16 already done" in capsys.readouterr().out  # without the flag a lost run stays as it was
+    assert main(["grid", "run", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs"), "--retrain-lost"]) == 0
+    out, log = capsys.readouterr()
+    assert "4 run, 12 already done" in out and "its 3 stored cells set aside" in log  # the run and its 3 cells
+    run = next(r for r in Store(db).runs() if r["hash"] == lost)
+    assert run["status"] == "done" and Path(run["run_dir"]).parent == tmp_path / "runs" / "tiny"
+    assert Path(run["checkpoint"]).is_dir() and run["steps"] == 200
+    after = {(r["run"], r["attack"]): r for r in Store(db).evaluations()}
+    assert after.keys() == before.keys()
+    for key, row in after.items():
+        if key[0] == lost:  # redone on the new agent: one machine and version train it bit for bit again
+            assert row["updated"] > before[key]["updated"] and row["returns"] == before[key]["returns"]
+        else:
+            assert row == before[key]
+    kept = Store(db).superseded_evaluations()
+    assert sorted(r["attack"] for r in kept) == ["action-diff", "natural", "random"]
+    assert all(r["run"] == lost and r["reason"] == "retrained" for r in kept)
+    assert load_results(Store(db)).replaced == []  # no fix's before-and-after
+    assert main(["grid", "run", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs"), "--retrain-lost"]) == 0
+    assert "16 already done" in capsys.readouterr().out  # found where it was trained again
+    assert main(["grid", "status", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
+    assert "directories are gone" not in capsys.readouterr().out
 
 
 def test_tiny_grid_ray_matches_local(local, tmp_path):

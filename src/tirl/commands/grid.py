@@ -32,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--db", type=Path, default=DEFAULT_DB, help=f"results database (default: ./{DEFAULT_DB})")
     run.add_argument("--root", type=Path, default=DEFAULT_ROOT,
                      help=f"run directories go under ROOT/<grid name>/ (default: {DEFAULT_ROOT})")
+    run.add_argument("--retrain-lost", action="store_true",
+                     help="train again, from scratch under ROOT, every finished run whose directory is gone, and "
+                          "redo its cells (the old ones are kept in the database as superseded)")
     run.set_defaults(func=cmd_run)
     status = actions.add_parser("status", help="done, running, failed (with the error) and pending jobs")
     status.add_argument("grid", type=Path, metavar="GRID.yaml")
@@ -67,7 +70,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     plan = plan_of(args)
     t0 = time.perf_counter()
-    counts = run_plan(plan, args.db, args.workers, args.backend, args.ray_address, log)
+    counts = run_plan(plan, args.db, args.workers, args.backend, args.ray_address, log, args.retrain_lost)
     print(f"grid {plan.name}: {len(plan.jobs)} jobs: {counts['done']} run, {counts['skipped']} already done, "
           f"{counts['failed']} failed, {counts['blocked']} blocked by a failure ({time.perf_counter() - t0:.1f} s)")
     return 1 if counts["failed"] or counts["blocked"] else 0

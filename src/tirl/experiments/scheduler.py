@@ -74,7 +74,31 @@ def reopen_superseded(plan: Plan, store: Store, log: Log) -> None:
             store.reopen("eval_jobs", job.hash)
             log(f"{job.label}: {len(stale)} superseded cell{'s' * (len(stale) > 1)}, to be recomputed")
     if gone:
-        log(f"{gone} superseded cells cannot be recomputed here: their runs' checkpoints are gone")
+        log(f"{gone} superseded cells cannot be recomputed here: their runs' checkpoints are gone "
+            "(--retrain-lost trains those runs again)")
+
+
+def lost(*run_dirs: str) -> bool:
+    """Whether none of these directories holds a checkpoint of the run."""
+    from tirl.run import RunDir
+
+    return not any(RunDir(Path(d)).latest() for d in run_dirs)
+
+
+def retrain_lost(plan: Plan, store: Store, planned: dict[str, str], log: Log) -> None:
+    """Train again, from scratch in the plan's run directory (planned: hash -> it), every done run of the plan
+    whose checkpoints are in neither that directory nor the one on record; its cells are redone on the new
+    agent, the old ones kept in superseded_evaluations."""
+    states = job_states(store)
+    for job in plan.train:
+        fresh = planned[job.hash]
+        if states[job.hash]["status"] != "done" or not lost(job.run_dir, fresh):
+            continue
+        moved = store.retrain(job.hash, fresh)
+        log(f"{job.label}: its run directory is gone; to be trained again from scratch in {fresh}, its {moved} "
+            "stored cells set aside (superseded_evaluations)")
+        for dependent in [job, *(j for j in [*plan.denoise, *plan.evaluate, *plan.certify] if j.run == job.hash)]:
+            dependent.run_dir = fresh
 
 
 def job_states(store: Store) -> dict[str, dict[str, Any]]:
@@ -111,11 +135,15 @@ def group_of(job: TrainJob, todo: dict[str, Any], ensemble: dict[str, str]) -> T
     return TrainGroup(tuple(members), job.threads) if len(members) > 1 else job
 
 
-def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
+def run_grid(plan: Plan, store: Store, backend, log: Log, retrain: bool = False) -> dict[str, int]:
     """Run every job not yet done, each once its dependencies are, at most backend.workers at a time and
-    evaluations first, so results arrive run by run; returns counts by outcome."""
+    evaluations first, so results arrive run by run (retrain: first set lost runs to train again, retrain_lost);
+    returns counts by outcome."""
+    planned = {job.hash: job.run_dir for job in plan.train}
     register(plan, store)
     record_curves(plan, store)
+    if retrain:
+        retrain_lost(plan, store, planned, log)
     reopen_superseded(plan, store, log)
     states = job_states(store)
     finished = {h for h, row in states.items() if row["status"] == "done"}
@@ -157,12 +185,13 @@ def run_grid(plan: Plan, store: Store, backend, log: Log) -> dict[str, int]:
 
 
 def run_plan(plan: Plan, db: Path | str = "tirl.db", workers: int = 1, backend: str = "local",
-             ray_address: str | None = None, log: Log = print) -> dict[str, int]:
+             ray_address: str | None = None, log: Log = print, retrain: bool = False) -> dict[str, int]:
     """`tirl grid run`: the plan's jobs not yet done in the database at db, on a backend of `workers` made for them
-    (in Python: run_plan(expand("grids/tiny.yaml", "runs/grid"), "tirl.db", workers=2)); counts by outcome."""
+    (in Python: run_plan(expand("grids/tiny.yaml", "runs/grid"), "tirl.db", workers=2)); retrain: train the plan's
+    lost runs again (retrain_lost); counts by outcome."""
     runner = make_backend(backend, workers, ray_address)
     try:
-        return run_grid(plan, Store(db), runner, log)
+        return run_grid(plan, Store(db), runner, log, retrain)
     finally:
         runner.close()
 
@@ -218,4 +247,9 @@ def status_lines(plan: Plan, store: Store | None) -> list[str]:
     superseded = sum(map(len, superseded_in(plan, stored).values()))
     lines.append(f"evaluation cells stored: {sum(c in stored for c in cells)} of {len(cells)}"
                  + (f" ({superseded} superseded by a later fix to their attack: tirl.revisions)" if superseded else ""))
+    gone = sum(states[j.hash]["status"] == "done" and lost(j.run_dir, states[j.hash]["run_dir"])
+               for j in plan.train if j.hash in states)
+    if gone:
+        lines.append(f"finished runs whose directories are gone: {gone} (their cells stand; "
+                     "`tirl grid run --retrain-lost` trains them again)")
     return lines + details

@@ -8,7 +8,8 @@ Tables:
                and radii, or (sigma set) the Gaussian-smoothed policy's clean mean and certified return
   evaluations  one row per (run, attack, eps, threat, episodes, options): per-episode returns and diagnostics,
                and the revision of the attack's definition it ran at (tirl.revisions)
-  superseded_evaluations  every evaluation row a rerun at a later revision replaced, as it was, and when
+  superseded_evaluations  every evaluation row a rerun at a later revision replaced, as it was, and when;
+               reason 'retrained' for every cell of a run's agent since trained again (its directory was gone)
 Every write is one `BEGIN IMMEDIATE` transaction on a fresh connection, so several processes (local
 workers, Ray tasks on this host) may write at once; writers queue on the lock for up to BUSY_MS.
 Rows are upserted by their unique keys, so re-running a job never duplicates a result. A database made
@@ -123,13 +124,15 @@ CREATE TABLE IF NOT EXISTS evaluations (
 );
 CREATE TABLE IF NOT EXISTS superseded_evaluations (
   {EVALUATION_COLUMNS},
-  replaced REAL NOT NULL
+  replaced REAL NOT NULL,
+  reason TEXT
 );
 """
 ADDED_COLUMNS = {"runs": ("curve TEXT",),  # the training evaluations, [[step, mean], ...] (tirl.run.RunDir.curve)
                  "certificates": ("sigma REAL", "alpha REAL", "mean REAL", "certified_return REAL",
                                   "floor_known INTEGER"),  # the smoothed certificate (tirl.smoothing)
-                 "evaluations": ("revision INTEGER",)}  # the attack's revision (tirl.revisions)
+                 "evaluations": ("revision INTEGER",),  # the attack's revision (tirl.revisions)
+                 "superseded_evaluations": ("reason TEXT",)}  # NULL: a later revision; 'retrained' (Store.retrain)
 
 
 def owner_id() -> str:
@@ -302,6 +305,25 @@ class Store:
         where, args = ("WHERE run = ?", (run,)) if run is not None else ("", ())
         rows = self.query(f"SELECT {', '.join(EVAL_KEY)}, revision FROM evaluations {where}", args)
         return {tuple(r[k] for k in EVAL_KEY): r["revision"] for r in rows}
+
+    def retrain(self, hash_: str, run_dir: str) -> int:
+        """Set a done run whose directory is gone pending again, to be trained from scratch in run_dir (a new
+        sample of the same config and seed): its cells move to superseded_evaluations (reason 'retrained') and
+        its denoiser, evaluation and certification jobs are pending again; returns the cells moved."""
+        names = ", ".join(EVAL_FIELDS + ("updated",))
+        now = time.time()
+        with self.transaction() as db:  # the old agent's earlier replaced rows are no before of the new one's
+            db.execute("UPDATE superseded_evaluations SET reason = 'retrained' WHERE run = ?", (hash_,))
+            db.execute(f"INSERT INTO superseded_evaluations ({names}, replaced, reason) "
+                       f"SELECT {names}, ?, 'retrained' FROM evaluations WHERE run = ?", (now, hash_))
+            moved = db.execute("DELETE FROM evaluations WHERE run = ?", (hash_,)).rowcount
+            db.execute("UPDATE runs SET status = 'pending', owner = NULL, checkpoint = NULL, steps = NULL, "
+                       "wall_s = NULL, steps_per_s = NULL, curve = NULL, run_dir = ?, updated = ? "
+                       "WHERE hash = ? AND status = 'done'", (run_dir, now, hash_))
+            for table in JOB_TABLES[1:]:
+                db.execute(f"UPDATE {table} SET status = 'pending', owner = NULL, updated = ? WHERE run = ?",
+                           (now, hash_))
+        return moved
 
     def superseded_evaluations(self) -> list[dict[str, Any]]:
         """The rows reruns replaced, oldest first, per-episode lists decoded."""

@@ -106,7 +106,8 @@ def load_results(store: Store, envs: Iterable[str] | None = None, seeds: Iterabl
     certificates = [c for c in store.certificates() if c["status"] == "done" and c["run"] in runs]
     excluded = [e for e in evaluations if e["threat"] == "gray" and white_only(e["attack"])]
     kept = [e for e in evaluations if not (e["threat"] == "gray" and white_only(e["attack"]))]
-    replaced = [denoised(e, runs) for e in store.superseded_evaluations() if e["run"] in runs]
+    replaced = [denoised(e, runs) for e in store.superseded_evaluations()
+                if e["run"] in runs and e["reason"] is None]  # a fix's before, not a retrained run's old agent
     return Results(runs, kept, certificates, excluded, replaced)
 
 
