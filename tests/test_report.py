@@ -152,6 +152,16 @@ def test_the_bootstrap_ci_iqm_and_improvement_probability_against_hand_computed_
     assert mean_cis([[0, 0, 0, 0, 10]]) == mean_cis([[0, 0, 0, 0, 10]])  # seeded: the same CI every time
 
 
+def test_a_cells_ci_depends_on_its_own_values_alone_not_on_the_cells_beside_it():
+    cell = [120.0, 480.0, 300.0, 90.0, 610.0]
+    others = [[1.0, 9.0, 4.0, 7.0, 2.0], [900.0, 100.0, 500.0, 300.0, 700.0], [5.0, 5.0, 6.0, 50.0, 0.0]]
+    alone, = mean_cis([cell])
+    assert all(mean_cis(others[:k] + [cell] + others[k:])[k] == alone for k in range(len(others) + 1))
+    (_, *iqm_alone), = iqm_cis([cell])
+    assert list(iqm_cis(others + [cell])[-1][1:]) == iqm_alone
+    assert Intervals([cell]).of(cell) == Intervals([cell] + others).of(cell) == alone
+
+
 def test_two_seeds_get_no_ci_and_no_verdict_since_their_bootstrap_interval_is_only_their_range():
     assert mean_cis([[10.0, 30.0]]) == [(10.0, 30.0)]  # resampled means: 10, 20 or 30, nothing else
     assert mean_cis([[10.0, 20.0, 60.0]]) == [(10.0, 60.0)]  # all three draws one seed: p = 1/27 > 2.5%

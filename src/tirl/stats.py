@@ -1,14 +1,15 @@
-"""Statistics over seeds with rliable (Agarwal et al. 2021): stratified-bootstrap CIs, IQM, probability of improvement.
+"""Statistics over seeds, as rliable (Agarwal et al. 2021) computes them: bootstrap CIs, IQM, probability of improvement.
 
 A score matrix is (runs x tasks): one row per seed, one column per table cell ("task"). rliable's stratified
-bootstrap resamples the runs within each task, so one call gives every cell's CI at once. Its resampling
-draws from NumPy's global generator, which is seeded here and restored after, so a report is deterministic.
+bootstrap resamples the runs within each task, drawing each task's indices in turn from NumPy's global generator,
+so a cell's CI would move when an unrelated cell joins the matrix. Here each resample draws one set of run indices
+for every task (arch's IID bootstrap, the engine rliable's bootstrap runs on, seeded): per task the same bootstrap,
+and a cell's CI depends on its own values alone.
 """
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-from typing import Iterator, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -22,30 +23,17 @@ MIN_CI_SEEDS = 3
 Interval = tuple[float, float]
 
 
-@contextmanager
-def seeded_numpy(seed: int = SEED) -> Iterator[None]:
-    """NumPy's global generator seeded (rliable's StratifiedBootstrap draws its resamples from it, whatever
-    random_state it is given); its old state restored after."""
-    state = np.random.get_state()
-    np.random.seed(seed)
-    try:
-        yield
-    finally:
-        np.random.set_state(state)
-
-
 def interval_estimates(scores: np.ndarray, statistic) -> tuple[np.ndarray, np.ndarray]:
     """Point estimates and 95% percentile CIs (2 x tasks) of a per-task statistic of a (runs x tasks) matrix."""
-    from rliable import library
+    from arch.bootstrap import IIDBootstrap
 
-    with seeded_numpy():
-        points, intervals = library.get_interval_estimates(
-            {"x": scores}, statistic, reps=RESAMPLES, confidence_interval_size=CONFIDENCE, method="percentile")
-    return np.atleast_1d(points["x"]), np.asarray(intervals["x"]).reshape(2, -1)
+    bootstrap = IIDBootstrap(scores, seed=SEED)
+    intervals = bootstrap.conf_int(statistic, reps=RESAMPLES, size=CONFIDENCE, method="percentile")
+    return np.atleast_1d(statistic(scores)), np.asarray(intervals).reshape(2, -1)
 
 
 def mean_cis(columns: Sequence[Sequence[float]]) -> list[Interval]:
-    """The 95% stratified-bootstrap CI of the mean of each column (one value per seed, all of one length)."""
+    """The 95% bootstrap CI of the mean of each column (one value per seed, all of one length)."""
     scores = np.asarray(columns, dtype=float).T
     _, intervals = interval_estimates(scores, lambda s: np.mean(s, axis=0))
     return [(float(lo), float(hi)) for lo, hi in intervals.T]

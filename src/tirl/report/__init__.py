@@ -6,7 +6,7 @@ paper), Worst (the lowest attacked mean, as the robust-RL literature reports) an
 one setting play the same episode seeds, so per episode the lowest return over every attack run on it,
 averaged; it is never above Worst. A learned attack (RS, PA-AD) run below its full training budget is a column
 of its own whose header names the budget. A cell is mean +- std (ddof=0) over seeds of each run's mean return;
-the 95% CIs are rliable's stratified bootstrap over seeds (tirl.stats), and a cell is bold only where its CI
+the 95% CIs are a percentile bootstrap over seeds (tirl.stats), and a cell is bold only where its CI
 lies above every other row's. Attacks that exist only white-box (they score through the agent's own T: the
 adaptive searches, worst-of) get a table of their own and never enter a gray-box table; gray-box cells of them
 in a database are left out, and the report says how many. The summary gives one line per environment and

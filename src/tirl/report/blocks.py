@@ -29,7 +29,7 @@ COLUMNS_NOTE = ("Average: Natural and the paper's five attacks (a learned attack
                 "seed of the row has it). Worst: the lowest of the attacks' means. Worst (paired): per episode, the "
                 "lowest return over the attacks (all arms play the same episode seeds), averaged; never above Worst. "
                 "Both over the attack columns every seed of the row has; a cell only some seeds have names them.")
-CI_NOTE = "95% CI of the mean over seeds (rliable's stratified bootstrap, 2000 resamples):"
+CI_NOTE = "95% CI of the mean over seeds (percentile bootstrap, 2000 resamples, the same draws for every cell):"
 STATS_NOTE = ("IQM over seeds with its 95% CI, and the probability that a seed of the row beats a seed of its SAC "
               "row (rliable's probability of improvement; SAC: the SAC row trained alike):")
 BEYOND_NOTE = ("Beyond the paper (white-box by nature: they score through the agent's own T). Worst: the paper's "

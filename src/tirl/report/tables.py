@@ -27,8 +27,8 @@ REPORT_LABELS = {TRAIN_COST: "Train (h / 1e6 steps)", "steps": "Steps", "seeds":
 
 class Intervals:
     """The 95% CIs of the mean (and IQMs) of every cell of MIN_CI_SEEDS seeds or more of a report, computed in one
-    rliable call per seed count (one bootstrap over a matrix of all cells: fast, and the same cell gets the same CI
-    in every table)."""
+    bootstrap per seed count (fast; each cell's CI depends on its own values alone, so it is the same in every
+    table and every report)."""
 
     def __init__(self, samples: Iterable[tuple[float, ...]]):
         unique = sorted({tuple(s) for s in samples if len(s) >= MIN_CI_SEEDS})
