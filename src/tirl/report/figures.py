@@ -101,13 +101,17 @@ def curve_label(method: str, points: dict[int, list[float]]) -> str:
 
 
 def training_plots(results: Results, out: Path) -> list[Path]:
-    """Mean (+- std over seeds) deterministic evaluation return vs training steps, per env."""
+    """Mean (+- std over seeds) deterministic evaluation return vs training steps, per env; the legend below the
+    axes (method labels are long), and the steps on a log scale where budgets differ tenfold or more."""
     plt, paths = pyplot(), []
     for env, methods in sorted(training_curves(results).items()):
-        fig, ax = plt.subplots(figsize=(5, 3.2))
+        fig, ax = plt.subplots(figsize=(7, 3.2 + 0.16 * len(methods)))
         for method in sorted(methods, key=lambda m: method_order(m, results)):
             plot_band(ax, methods[method], curve_label(method, methods[method]))
+        ends = [max(points) for points in methods.values()]
+        if max(ends) >= 10 * min(ends):
+            ax.set_xscale("log")
         ax.set(xlabel="environment steps", ylabel="eval return", title=f"{env}: training curves")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.3))
         paths.append(save_figure(fig, out / f"training-{env}.png"))
     return paths
