@@ -181,6 +181,22 @@ def test_retrain_lost_trains_a_run_whose_directory_is_gone_again_and_redoes_its_
     assert "directories are gone" not in capsys.readouterr().out
 
 
+def test_retrain_lost_keeps_a_lost_run_whose_cells_other_blocks_hold(local, tmp_path, capsys):
+    db = tmp_path / "shared.db"
+    with sqlite3.connect(local) as source, sqlite3.connect(db) as copy:
+        source.backup(copy)
+        lost = copy.execute("SELECT hash FROM runs ORDER BY hash LIMIT 1").fetchone()[0]
+        copy.execute("UPDATE runs SET run_dir = ?, checkpoint = ? WHERE hash = ?",
+                     (str(tmp_path / "gone"), str(tmp_path / "gone" / "checkpoints"), lost))
+    part = write(tmp_path, "part.yaml", TINY.read_text().replace("[random, action-diff]", "[random]"))
+    before, runs = Store(db).evaluations(), Store(db).runs()
+    assert main(["grid", "run", str(part), "--db", str(db), "--root", str(tmp_path / "runs"), "--retrain-lost"]) == 0
+    out, log = capsys.readouterr()
+    assert "1 of its stored results come from blocks or grids outside this plan" in log  # its Action Diff cell
+    assert "12 already done" in out and "set aside" not in log
+    assert Store(db).evaluations() == before and Store(db).runs() == runs and Store(db).superseded_evaluations() == []
+
+
 def test_tiny_grid_ray_matches_local(local, tmp_path):
     assert grid_run(tmp_path, "ray", "--backend", "ray", "--workers", "2") == 0
     assert result_rows(tmp_path / "ray.db") == result_rows(local)

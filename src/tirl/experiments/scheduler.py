@@ -85,14 +85,31 @@ def lost(*run_dirs: str) -> bool:
     return not any(RunDir(Path(d)).latest() for d in run_dirs)
 
 
+def results_outside(plan: Plan, store: Store, run: str) -> int:
+    """How many stored results of run (evaluation cells, fitted denoisers, certificates) no job of plan makes:
+    retraining the run would set them aside with nothing to redo them."""
+    made = {(j.run, j.attack, eps, threat, j.episodes, j.options)
+            for j in plan.evaluate if j.run == run for threat, eps in j.cells}
+    jobs = {j.hash for j in [*plan.denoise, *plan.certify]}
+    others = [r for r in [*store.denoisers(), *store.certificates()] if r["run"] == run and r["status"] == DONE]
+    return sum(key not in made for key in store.evaluation_revisions(run)) + sum(r["hash"] not in jobs for r in others)
+
+
 def retrain_lost(plan: Plan, store: Store, planned: dict[str, str], log: Log) -> None:
     """Train again, from scratch in the plan's run directory (planned: hash -> it), every done run of the plan
-    whose checkpoints are in neither that directory nor the one on record; its cells are redone on the new
-    agent, the old ones kept in superseded_evaluations."""
+    whose checkpoints are in neither that directory nor the one on record, and all of whose stored results the
+    plan makes again; its cells are redone on the new agent, the old ones kept in superseded_evaluations. A run
+    with results of other blocks or grids is kept as it is (retraining it would drop those)."""
     states = job_states(store)
     for job in plan.train:
         fresh = planned[job.hash]
         if states[job.hash]["status"] != "done" or not lost(job.run_dir, fresh):
+            continue
+        outside = results_outside(plan, store, job.hash)
+        if outside:
+            log(f"{job.label}: its run directory is gone, but it is kept as it is: {outside} of its stored results "
+                "come from blocks or grids outside this plan, which retraining would drop; name those blocks too "
+                "(--block A,B) to train it again")
             continue
         moved = store.retrain(job.hash, fresh)
         log(f"{job.label}: its run directory is gone; to be trained again from scratch in {fresh}, its {moved} "
