@@ -190,6 +190,8 @@ def test_retrain_lost_keeps_a_lost_run_whose_cells_other_blocks_hold(local, tmp_
                      (str(tmp_path / "gone"), str(tmp_path / "gone" / "checkpoints"), lost))
     part = write(tmp_path, "part.yaml", TINY.read_text().replace("[random, action-diff]", "[random]"))
     before, runs = Store(db).evaluations(), Store(db).runs()
+    assert main(["grid", "status", str(part), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
+    assert "--retrain-lost` trains 0 of them again, and keeps the 1 whose" in capsys.readouterr().out
     assert main(["grid", "run", str(part), "--db", str(db), "--root", str(tmp_path / "runs"), "--retrain-lost"]) == 0
     out, log = capsys.readouterr()
     assert "1 of its stored results come from blocks or grids outside this plan" in log  # its Action Diff cell

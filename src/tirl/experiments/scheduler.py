@@ -264,9 +264,12 @@ def status_lines(plan: Plan, store: Store | None) -> list[str]:
     superseded = sum(map(len, superseded_in(plan, stored).values()))
     lines.append(f"evaluation cells stored: {sum(c in stored for c in cells)} of {len(cells)}"
                  + (f" ({superseded} superseded by a later fix to their attack: tirl.revisions)" if superseded else ""))
-    gone = sum(states[j.hash]["status"] == "done" and lost(j.run_dir, states[j.hash]["run_dir"])
-               for j in plan.train if j.hash in states)
+    gone = [j.hash for j in plan.train
+            if j.hash in states and states[j.hash]["status"] == "done" and lost(j.run_dir, states[j.hash]["run_dir"])]
     if gone:
-        lines.append(f"finished runs whose directories are gone: {gone} (their cells stand; "
-                     "`tirl grid run --retrain-lost` trains them again)")
+        kept = sum(results_outside(plan, store, h) > 0 for h in gone)
+        which = (f"{len(gone) - kept} of them again, and keeps the {kept} whose results other blocks or grids made"
+                 if kept else "them again")
+        lines.append(f"finished runs whose directories are gone: {len(gone)} (their cells stand; "
+                     f"`tirl grid run --retrain-lost` trains {which})")
     return lines + details
