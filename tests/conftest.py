@@ -20,11 +20,12 @@ import pytest
 import torch
 from filelock import FileLock
 
-from tirl.attacks import AttackContext, Victim
+from tirl.attacks import AttackContext, Victim, make_attack
 from tirl.checkpoint import read_json
 from tirl.envs import make_env
 from tirl.run import RunDir, TrainConfig, agent_state, build_agent, load_agent
 from tirl.train import resume, start
+from tirl.transforms import BDR
 
 PENDULUM = "InvertedPendulum-v5"
 # The learning bar every shared trained agent must clear: mean deterministic return over 10 evaluation
@@ -156,6 +157,17 @@ def copy_run(src: Path, dst: Path) -> Path:
     """A copy without logs or earlier evaluations, so evaluations never write into the shared fixture."""
     shutil.copytree(src, dst, ignore=shutil.ignore_patterns("tb", "evals", "attackers", "denoisers"))
     return dst
+
+
+def assert_learned_attack_budget(attack, victim: Victim, threat: str, dim: int, name: str, eps: float) -> None:
+    """A trained attack's raw perturbation (before the base class's check) spends most of the eps ball and never
+    more, on victim's networks behind a BDR under threat; at eps 0 it returns s."""
+    v = Victim(victim.actor, victim.critic, BDR(0.05), threat)
+    s = 3 * torch.randn(64, dim, generator=torch.Generator().manual_seed(1))
+    raw = attack.perturb(v, s)
+    assert float((raw - s).abs().max()) <= eps + 1e-5
+    assert float((raw - s).abs().max()) > 0.5 * eps
+    assert torch.equal(make_attack(name, 0.0)(v, s), s)
 
 
 def same_state(a, b, where: str = "state") -> None:

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import assert_learned_attack_budget
 from tirl.agent.sac import SAC
-from tirl.attacks import AttackContext, Victim, make_attack
+from tirl.attacks import AttackContext, Victim
 from tirl.attacks import paad
 from tirl.attacks.paad import PAAD, DirectorVecEnv, steer
 from tirl.attacks.pgd import PGDConfig
@@ -94,14 +95,8 @@ def test_short_training_lowers_the_return(prepared, pendulum) -> None:
 
 @pytest.mark.parametrize("threat", ["gray", "white"])
 def test_budget(prepared, pendulum, threat: str) -> None:
-    attack = prepared
     victim, context = pendulum
-    v = Victim(victim.actor, victim.critic, BDR(0.05), threat)
-    s = 3 * torch.randn(64, context.normalizer.dim, generator=torch.Generator().manual_seed(1))
-    raw = attack.perturb(v, s)  # before the base class's check
-    assert float((raw - s).abs().max()) <= EPS + 1e-5
-    assert float((raw - s).abs().max()) > 0.5 * EPS
-    assert torch.equal(make_attack("pa-ad", 0.0)(v, s), s)
+    assert_learned_attack_budget(prepared, victim, threat, context.normalizer.dim, "pa-ad", EPS)
 
 
 def test_second_prepare_loads_the_cache_weights_only(prepared, pendulum, weights_only_flags, monkeypatch) -> None:

@@ -11,7 +11,8 @@ import sys
 import pytest
 import torch
 
-from tirl.attacks import Victim, make_attack
+from conftest import assert_learned_attack_budget
+from tirl.attacks import Victim
 from tirl.attacks import robust_sarsa
 from tirl.attacks.pgd import PGDConfig
 from tirl.attacks.robust_sarsa import (RobustSarsa, SarsaConfig, SarsaCritics, action_penalty, collect,
@@ -128,14 +129,8 @@ def test_attack_lowers_the_return(prepared, pendulum) -> None:
 
 @pytest.mark.parametrize("threat", ["gray", "white"])
 def test_budget(prepared, pendulum, threat: str) -> None:
-    attack = prepared
     victim, context = pendulum
-    v = Victim(victim.actor, victim.critic, BDR(0.05), threat)
-    s = 3 * torch.randn(64, context.normalizer.dim, generator=torch.Generator().manual_seed(1))
-    raw = attack.perturb(v, s)  # before the base class's check
-    assert float((raw - s).abs().max()) <= EPS + 1e-5
-    assert float((raw - s).abs().max()) > 0.5 * EPS
-    assert torch.equal(make_attack("robust-sarsa", 0.0)(v, s), s)
+    assert_learned_attack_budget(prepared, victim, threat, context.normalizer.dim, "robust-sarsa", EPS)
 
 
 def never(*args, **kwargs):
