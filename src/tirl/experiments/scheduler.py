@@ -75,7 +75,7 @@ def reopen_superseded(plan: Plan, store: Store, log: Log) -> None:
             log(f"{job.label}: {len(stale)} superseded cell{'s' * (len(stale) > 1)}, to be recomputed")
     if gone:
         log(f"{gone} superseded cells cannot be recomputed here: their runs' checkpoints are gone "
-            "(--retrain-lost trains those runs again)")
+            "(--retrain-lost trains those runs again where the plan makes all their results)")
 
 
 def lost(*run_dirs: str) -> bool:
