@@ -28,9 +28,10 @@ def files_only() -> None:
 
 
 def save_figure(fig, path: Path) -> Path:
-    """Lay out, write the PNG atomically, and free the figure."""
+    """Lay out, write the PNG atomically (cropped to what is drawn, a legend outside the axes included), and free
+    the figure."""
     fig.tight_layout()
-    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=100))
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=100, bbox_inches="tight"))
     pyplot().close(fig)
     return path
 

@@ -19,10 +19,13 @@ SWEPT = {"bdr": "bin_width", "vq": "codebook_size"}  # the paper's ablation hype
 
 def plot_band(ax, points: dict[float, list[float]], label: str, marker: str | None = None,
               color: str | None = None) -> None:
-    """Mean over seeds with a +- std band."""
+    """Mean over seeds with a +- std band (at a single x, which has no band: a point with a +- std bar)."""
     xs = sorted(points)
     ys = np.array([np.mean(points[x]) for x in xs])
     sd = np.array([np.std(points[x]) for x in xs])
+    if len(xs) == 1:
+        ax.errorbar(xs, ys, yerr=sd, fmt=marker or "o", capsize=3, label=label, color=color)
+        return
     line, = ax.plot(xs, ys, marker=marker, label=label, color=color)
     ax.fill_between(xs, ys - sd, ys + sd, alpha=0.2, color=line.get_color())
 
