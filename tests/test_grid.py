@@ -7,6 +7,7 @@ import json
 import os
 import re
 import shlex
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -179,6 +180,25 @@ def test_retrain_lost_trains_a_run_whose_directory_is_gone_again_and_redoes_its_
     assert "16 already done" in capsys.readouterr().out  # found where it was trained again
     assert main(["grid", "status", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs")]) == 0
     assert "directories are gone" not in capsys.readouterr().out
+
+
+def test_retrain_lost_resumes_a_checkpoint_the_database_lost_track_of(local, tmp_path, capsys):
+    db = tmp_path / "reverted.db"
+    with sqlite3.connect(local) as source, sqlite3.connect(db) as copy:
+        source.backup(copy)
+        lost, where = copy.execute("SELECT hash, run_dir FROM runs ORDER BY hash LIMIT 1").fetchone()
+        copy.execute("UPDATE runs SET run_dir = ?, checkpoint = ? WHERE hash = ?",
+                     (str(tmp_path / "gone"), str(tmp_path / "gone" / "checkpoints"), lost))
+    fresh = tmp_path / "runs" / "tiny" / Path(where).name  # where a stop left a retraining the database forgot
+    shutil.copytree(where, fresh)
+    before = {(r["run"], r["attack"]): r for r in Store(db).evaluations()}
+    assert main(["grid", "run", str(TINY), "--db", str(db), "--root", str(tmp_path / "runs"), "--retrain-lost"]) == 0
+    out, log = capsys.readouterr()
+    assert f"to be trained again from the checkpoint found there in {fresh}" in log and "4 run, 12 already done" in out
+    run = next(r for r in Store(db).runs() if r["hash"] == lost)
+    assert run["status"] == "done" and run["run_dir"] == str(fresh) and run["steps"] == 200
+    after = {(r["run"], r["attack"]): r for r in Store(db).evaluations()}
+    assert all(after[k]["returns"] == before[k]["returns"] for k in before)  # the same agent, evaluated again
 
 
 def test_retrain_lost_keeps_a_lost_run_whose_cells_other_blocks_hold(local, tmp_path, capsys):

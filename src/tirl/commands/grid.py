@@ -33,9 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--root", type=Path, default=DEFAULT_ROOT,
                      help=f"run directories go under ROOT/<grid name>/ (default: {DEFAULT_ROOT})")
     run.add_argument("--retrain-lost", action="store_true",
-                     help="train again, from scratch under ROOT, every finished run whose directory is gone and whose "
-                          "stored results this plan all makes, and redo its cells (the old ones are kept in the "
-                          "database as superseded); a run with other blocks' results is kept as it is")
+                     help="train again under ROOT (from scratch, or from a checkpoint a cut-off retraining left there) "
+                          "every finished run whose directory is gone and whose stored results this plan all "
+                          "makes, and redo its cells (the old ones are kept in the database as superseded); a run "
+                          "with other blocks' results is kept as it is")
     run.set_defaults(func=cmd_run)
     status = actions.add_parser("status", help="done, running, failed (with the error) and pending jobs")
     status.add_argument("grid", type=Path, metavar="GRID.yaml")

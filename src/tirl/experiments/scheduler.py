@@ -78,11 +78,11 @@ def reopen_superseded(plan: Plan, store: Store, log: Log) -> None:
             "(--retrain-lost trains those runs again where the plan makes all their results)")
 
 
-def lost(*run_dirs: str) -> bool:
-    """Whether none of these directories holds a checkpoint of the run."""
+def lost(run_dir: str) -> bool:
+    """Whether the directory holds no checkpoint of the run."""
     from tirl.run import RunDir
 
-    return not any(RunDir(Path(d)).latest() for d in run_dirs)
+    return RunDir(Path(run_dir)).latest() is None
 
 
 def results_outside(plan: Plan, store: Store, run: str) -> int:
@@ -96,14 +96,15 @@ def results_outside(plan: Plan, store: Store, run: str) -> int:
 
 
 def retrain_lost(plan: Plan, store: Store, planned: dict[str, str], log: Log) -> None:
-    """Train again, from scratch in the plan's run directory (planned: hash -> it), every done run of the plan
-    whose checkpoints are in neither that directory nor the one on record, and all of whose stored results the
-    plan makes again; its cells are redone on the new agent, the old ones kept in superseded_evaluations. A run
+    """Train again in the plan's run directory (planned: hash -> it) every done run of the plan whose directory on
+    record holds no checkpoint, and all of whose stored results the plan makes again: from scratch, or from the
+    newest checkpoint already there (a training of the same config and seed the database lost track of, e.g. cut
+    off by a stop); its cells are redone on the new agent, the old ones kept in superseded_evaluations. A run
     with results of other blocks or grids is kept as it is (retraining it would drop those)."""
     states = job_states(store)
     for job in plan.train:
         fresh = planned[job.hash]
-        if states[job.hash]["status"] != "done" or not lost(job.run_dir, fresh):
+        if states[job.hash]["status"] != "done" or not lost(job.run_dir):
             continue
         outside = results_outside(plan, store, job.hash)
         if outside:
@@ -111,8 +112,9 @@ def retrain_lost(plan: Plan, store: Store, planned: dict[str, str], log: Log) ->
                 "come from blocks or grids outside this plan, which retraining would drop; name those blocks too "
                 "(--block A,B) to train it again")
             continue
+        start = "from scratch" if lost(fresh) else "from the checkpoint found there"
         moved = store.retrain(job.hash, fresh)
-        log(f"{job.label}: its run directory is gone; to be trained again from scratch in {fresh}, its {moved} "
+        log(f"{job.label}: its run directory is gone; to be trained again {start} in {fresh}, its {moved} "
             "stored cells set aside (superseded_evaluations)")
         for dependent in [job, *(j for j in [*plan.denoise, *plan.evaluate, *plan.certify] if j.run == job.hash)]:
             dependent.run_dir = fresh
@@ -265,7 +267,7 @@ def status_lines(plan: Plan, store: Store | None) -> list[str]:
     lines.append(f"evaluation cells stored: {sum(c in stored for c in cells)} of {len(cells)}"
                  + (f" ({superseded} superseded by a later fix to their attack: tirl.revisions)" if superseded else ""))
     gone = [j.hash for j in plan.train
-            if j.hash in states and states[j.hash]["status"] == "done" and lost(j.run_dir, states[j.hash]["run_dir"])]
+            if j.hash in states and states[j.hash]["status"] == "done" and lost(states[j.hash]["run_dir"])]
     if gone:
         kept = sum(results_outside(plan, store, h) > 0 for h in gone)
         which = (f"{len(gone) - kept} of them again, and keeps the {kept} whose results other blocks or grids made"
