@@ -174,6 +174,10 @@ class EvalJob:
     def settings(self) -> dict[str, Any]:
         return json.loads(self.options)
 
+    def key(self, threat: str, eps: float) -> tuple:
+        """The stored evaluation cell's key (run, attack, eps, threat, episodes, options) of one of its cells."""
+        return self.run, self.attack, eps, threat, self.episodes, self.options
+
     @property
     def label(self) -> str:
         cells = ", ".join(f"{t} eps={e:g}" for t, e in self.cells)
@@ -605,7 +609,7 @@ def superseded_cells(job: EvalJob, revisions: dict[tuple, int | None], defense: 
     (tirl.revisions); defense: the run's own (the agent has a T with it, or with a test-time denoiser or T)."""
     has_t = defense != "none" or job.settings.get("defense") is not None
     return [(threat, eps) for threat, eps in job.cells
-            if (key := (job.run, job.attack, eps, threat, job.episodes, job.options)) in revisions
+            if (key := job.key(threat, eps)) in revisions
             and superseding(job.attack, revisions[key], threat, has_t)]
 
 

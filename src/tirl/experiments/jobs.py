@@ -189,7 +189,7 @@ def evaluate(job: EvalJob, store: Store) -> dict[str, Any]:
     stored = store.evaluation_revisions(job.run)
     stale = superseded_cells(job, stored, RunDir(path).config().defense)
     todo = [(t, e) for t, e in job.cells
-            if (job.run, job.attack, e, t, job.episodes, job.options) not in stored or (t, e) in stale]
+            if job.key(t, e) not in stored or (t, e) in stale]
     if not todo:
         return {}
     with Subject.open(path, load_run(path, defense), job.episodes, s["seed"]) as subject:

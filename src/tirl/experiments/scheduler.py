@@ -88,8 +88,7 @@ def lost(run_dir: str) -> bool:
 def results_outside(plan: Plan, store: Store, run: str) -> int:
     """How many stored results of run (evaluation cells, fitted denoisers, certificates) no job of plan makes:
     retraining the run would set them aside with nothing to redo them."""
-    made = {(j.run, j.attack, eps, threat, j.episodes, j.options)
-            for j in plan.evaluate if j.run == run for threat, eps in j.cells}
+    made = {j.key(threat, eps) for j in plan.evaluate if j.run == run for threat, eps in j.cells}
     jobs = {j.hash for j in [*plan.denoise, *plan.certify]}
     others = [r for r in [*store.denoisers(), *store.certificates()] if r["run"] == run and r["status"] == DONE]
     return sum(key not in made for key in store.evaluation_revisions(run)) + sum(r["hash"] not in jobs for r in others)
@@ -262,7 +261,7 @@ def status_lines(plan: Plan, store: Store | None) -> list[str]:
                                + (f" [{state}]" if state.startswith("running (") else "")
                                + (progress(job) if isinstance(job, TrainJob) else ""))
         lines.append(f"{kind}: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
-    cells = [(j.run, j.attack, e, t, j.episodes, j.options) for j in plan.evaluate for t, e in j.cells]
+    cells = [j.key(t, e) for j in plan.evaluate for t, e in j.cells]
     superseded = sum(map(len, superseded_in(plan, stored).values()))
     lines.append(f"evaluation cells stored: {sum(c in stored for c in cells)} of {len(cells)}"
                  + (f" ({superseded} superseded by a later fix to their attack: tirl.revisions)" if superseded else ""))
